@@ -1,0 +1,32 @@
+# The two set-up commands of the README: `make run` (the main job) and `make test`.
+# Each creates or updates the local virtual environment first.
+PYTHON ?= python3
+VENV ?= .venv
+# installed before the package so that no multi-GB CUDA build is pulled on a CPU machine
+TORCH ?= torch==2.13.0
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install run test bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet "$(TORCH)"
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $@
+
+run: $(STAMP)
+	$(BIN)/gitsr evaluate --policy random --episodes 20 --seed 0 --output runs/eval-random.json
+	$(BIN)/gitsr evaluate --policy sumo --episodes 20 --seed 0 --output runs/eval-sumo.json
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/env_step.py
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,28 @@
+"""The SUMO highway off-ramp environment and its building blocks.
+
+``HighwayOffRampEnv`` is imported lazily so that ``import gitsr`` loads neither
+libsumo nor gymnasium's env machinery.
+"""
+
+from __future__ import annotations
+
+ENV_ID = "gitsr/HighwayOffRamp-v0"
+
+__all__ = ["ENV_ID", "HighwayOffRampEnv", "Departure", "CavStatus", "register_envs"]
+
+
+def register_envs() -> None:
+    """Register ``gitsr/HighwayOffRamp-v0`` with gymnasium (idempotent)."""
+    import gymnasium
+
+    if ENV_ID not in gymnasium.registry:
+        # the env truncates by itself (max_episode_steps argument); no TimeLimit wrapper on top
+        gymnasium.register(id=ENV_ID, entry_point="gitsr.envs.highway_offramp:HighwayOffRampEnv")
+
+
+def __getattr__(name: str):
+    if name in ("HighwayOffRampEnv", "Departure", "CavStatus"):
+        from gitsr.envs import highway_offramp
+
+        return getattr(highway_offramp, name)
+    raise AttributeError(f"module 'gitsr.envs' has no attribute {name!r}")
