@@ -91,11 +91,11 @@ class HighwayOffRampEnv(gym.Env):
 
     **Observation space** ``Dict`` of fixed-shape arrays, padded to ``n_cavs + n_hdvs``
     vehicle slots (CAVs first, then HDVs) with validity masks; see
-    :func:`gitsr.envs.observation.build_observation` for each key: ``agent_grid``
+    :class:`gitsr.envs.observation.ObservationBuilder` for each key: ``agent_grid``
     ``(n_cavs, n_lanes, grid_cells)``, ``scene_grid`` ``(n_lanes, scene_cells)``,
     ``scene_ego`` ``(n_cavs, 2)``, ``features`` ``(n_vehicles, 4 + 2 n_lanes)``,
     ``adjacency`` ``(n_vehicles, n_vehicles)``, ``vehicle_mask`` and ``cav_mask``
-    ``(n_vehicles,)``. Everything is built from one bulk read of SUMO state per step
+    ``(n_vehicles,)``, ``agent_mask`` ``(n_cavs,)``. Everything is built from one bulk read of SUMO state per step
     (libsumo subscriptions).
 
     **Reward** ``w_speed * R_speed + w_collision * R_collision + w_intention * R_intention``
@@ -255,6 +255,7 @@ class HighwayOffRampEnv(gym.Env):
             "adjacency": spaces.MultiBinary((V, V)),
             "vehicle_mask": spaces.MultiBinary(V),
             "cav_mask": spaces.MultiBinary(V),
+            "agent_mask": spaces.MultiBinary(C),
         })
         self.action_space = spaces.MultiDiscrete(np.full(C, 9, np.int64))
         self._needs_reset = True

@@ -100,12 +100,14 @@ def _observe_kernel(present, x, v, lane, length, vtype, n_cavs, n_lanes, grid_ce
     adjacency = np.zeros((n_veh, n_veh), np.int8)
     vehicle_mask = np.zeros(n_veh, np.int8)
     cav_mask = np.zeros(n_veh, np.int8)
+    agent_mask = np.zeros(n_cavs, np.int8)
     for j in range(n_veh):
         if not present[j]:
             continue
         vehicle_mask[j] = 1
         if j < n_cavs:
             cav_mask[j] = 1
+            agent_mask[j] = 1
         speed = max(v[j] / v_max, MIN_OCCUPIED)
         # scene-centric: column c covers [c, c + 1) * cell
         last = min(int(np.floor(x[j] / cell)), scene_cells - 1)
@@ -147,7 +149,7 @@ def _observe_kernel(present, x, v, lane, length, vtype, n_cavs, n_lanes, grid_ce
         if present[i]:
             scene_ego[i, 0] = lane[i]
             scene_ego[i, 1] = min(int(np.floor(x[i] / cell)), scene_cells - 1)
-    return agent_grid, scene_grid, scene_ego, features, adjacency, vehicle_mask, cav_mask
+    return agent_grid, scene_grid, scene_ego, features, adjacency, vehicle_mask, cav_mask, agent_mask
 
 
 class ObservationBuilder:
@@ -179,9 +181,12 @@ class ObservationBuilder:
         present CAVs, CAV-HDV within ``perception_range``, self loops on CAVs.
         ``vehicle_mask`` ``(n_vehicles,)`` int8: present vehicles.
         ``cav_mask`` ``(n_vehicles,)`` int8, the paper's M: present CAVs.
+        ``agent_mask`` ``(n_cavs,)`` int8: present CAVs in action order (``cav_mask[:n_cavs]``),
+        the mask of every per-CAV output.
     """
 
-    KEYS = ("agent_grid", "scene_grid", "scene_ego", "features", "adjacency", "vehicle_mask", "cav_mask")
+    KEYS = ("agent_grid", "scene_grid", "scene_ego", "features", "adjacency", "vehicle_mask", "cav_mask",
+            "agent_mask")
 
     def __init__(self, geo: SceneGeometry) -> None:
         self.geo = geo

@@ -51,4 +51,5 @@ def reference_observation(state: VehicleState, geo: SceneGeometry) -> dict:
     near = np.abs(dx) <= geo.perception_range
     adj = (cav[:, None] & cav[None, :]) | (cav[:, None] & hdv[None, :] & near) | (hdv[:, None] & cav[None, :] & near)
     return {"agent_grid": agent, "scene_grid": scene, "scene_ego": ego, "features": feats,
-            "adjacency": adj.astype(np.int8), "vehicle_mask": p.astype(np.int8), "cav_mask": cav.astype(np.int8)}
+            "adjacency": adj.astype(np.int8), "vehicle_mask": p.astype(np.int8), "cav_mask": cav.astype(np.int8),
+            "agent_mask": cav[:C].astype(np.int8)}

@@ -27,6 +27,7 @@ def test_shapes_and_dtypes():
     assert obs["adjacency"].shape == (5, 5) and obs["adjacency"].dtype == np.int8
     assert obs["vehicle_mask"].tolist() == [1, 0, 0, 0, 0]
     assert obs["cav_mask"].tolist() == [1, 0, 0, 0, 0]
+    assert obs["agent_mask"].tolist() == [1, 0]
 
 
 def test_agent_grid_cells_by_hand():
