@@ -51,7 +51,6 @@ def run_bare(seeds, max_steps: int):
 
     # the env only to draw the identical scenario (network, options, departures); SUMO is ours
     env = HighwayOffRampEnv(cav_control="sumo")
-    net = env.network
     started = False
     steps, step_time, reset_time = 0, 0.0, 0.0
     vars_ = (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LANE_ID)
@@ -65,12 +64,7 @@ def run_bare(seeds, max_steps: int):
         else:
             libsumo.start(["sumo", *options])
             started = True
-        for k in range(len(net.main_edges)):
-            libsumo.route.add(f"main_from{k}", net.main_route(k))
-            for e in range(k + 1, len(net.exits) + 1):
-                libsumo.route.add(f"exit{e}_from{k}", net.exit_route(e, k))
-        for dep in departures:
-            env._add_vehicle(dep)
+        env._add_scenario(departures)
         reset_time += time.perf_counter() - t0
         t0 = time.perf_counter()
         for _ in range(max_steps):

@@ -322,13 +322,7 @@ class HighwayOffRampEnv(gym.Env):
         self._claim()
         self._load(int(self.np_random.integers(0, 2**31 - 1)))
         self._needs_reset = True
-        net = self.network
-        for k in range(len(net.main_edges)):
-            libsumo.route.add(f"main_from{k}", net.main_route(k))
-            for e in range(k + 1, len(net.exits) + 1):
-                libsumo.route.add(f"exit{e}_from{k}", net.exit_route(e, k))
-        for dep in departures:
-            self._add_vehicle(dep)
+        self._add_scenario(departures)
 
         C = self.n_cavs
         self._status = np.full(C, CavStatus.ABSENT, np.int64)
@@ -441,6 +435,16 @@ class HighwayOffRampEnv(gym.Env):
         if not any(dep.kind == "cav" for dep in out):
             raise ValueError("a scenario needs at least one CAV departure")
         return out
+
+    def _add_scenario(self, departures: Sequence[Departure]) -> None:
+        """Routes from every main edge (along the road, onto each later ramp) and the vehicles."""
+        net = self.network
+        for k in range(len(net.main_edges)):
+            libsumo.route.add(f"main_from{k}", net.main_route(k))
+            for e in range(k + 1, len(net.exits) + 1):
+                libsumo.route.add(f"exit{e}_from{k}", net.exit_route(e, k))
+        for dep in departures:
+            self._add_vehicle(dep)
 
     def _add_vehicle(self, dep: Departure) -> None:
         edge, pos = (0, None) if dep.x is None else self.network.locate(dep.x)
