@@ -7,7 +7,7 @@ TORCH ?= torch==2.13.0
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench clean
+.PHONY: install run quick evaluate test bench clean
 
 install: $(STAMP)
 
@@ -18,7 +18,16 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	touch $@
 
+# the main job: train GITSR on the default scenario at paper scale (3000 episodes), W&B offline in runs/
 run: $(STAMP)
+	$(BIN)/gitsr fit --config recipes/gitsr.yaml
+
+# a few minutes of GITSR training that shows learning
+quick: $(STAMP)
+	$(BIN)/gitsr fit --config recipes/quick.yaml
+
+# the reference policies every learned one is compared with
+evaluate: $(STAMP)
 	$(BIN)/gitsr evaluate --policy random --episodes 20 --seed 0 --output runs/eval-random.json
 	$(BIN)/gitsr evaluate --policy sumo --episodes 20 --seed 0 --output runs/eval-sumo.json
 
@@ -27,6 +36,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/env_step.py
+	$(BIN)/python benchmarks/graph_layers.py
+	$(BIN)/python benchmarks/train_step.py
 
 clean:
 	rm -rf $(VENV) runs

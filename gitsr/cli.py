@@ -1,17 +1,84 @@
-"""The ``gitsr`` command."""
+"""The ``gitsr`` command: ``gitsr fit|validate ...`` (LightningCLI) and ``gitsr evaluate``."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
+LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
+
+
+def run_dir(trainer) -> str:
+    """The run's own folder, where ModelCheckpoint puts its ``checkpoints/``: ``save_dir/name/version``."""
+    logger = trainer.logger
+    if logger is None:
+        return trainer.default_root_dir
+    version = logger.version if isinstance(logger.version, str) else f"version_{logger.version}"
+    return os.path.join(logger.save_dir or trainer.default_root_dir, str(logger.name), version)
+
+
+def lightning_cli(args: list[str] | None = None, run: bool = True):
+    """LightningCLI over :class:`~gitsr.rl.MADQN` and :class:`~gitsr.rl.ReplayDataModule`.
+
+    Trainer defaults: 3000 epochs (= training episodes), gradient clipping at 10 and a checkpoint
+    every episode with ``last.ckpt``. The recipes log to W&B in offline mode under ``runs/``
+    (``wandb sync runs/wandb/offline-run-*`` uploads later). Each run's config is saved next to
+    its checkpoints (``runs/gitsr/<run id>/`` for W&B), so runs never collide. ``run=False`` only
+    builds the model, datamodule and trainer (no subcommand in ``args`` then).
+    """
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
+
+    from gitsr.rl import MADQN, ReplayDataModule
+
+    class SaveRunConfig(SaveConfigCallback):
+        """Saves the config into the run's own folder instead of the shared ``save_dir``."""
+
+        def setup(self, trainer, pl_module, stage: str) -> None:
+            if self.already_saved or not trainer.is_global_zero:
+                return
+            folder = run_dir(trainer)
+            os.makedirs(folder, exist_ok=True)
+            self.parser.save(self.config, os.path.join(folder, self.config_filename), skip_none=False,
+                             overwrite=True, multifile=self.multifile)
+            self.already_saved = True
+
+    class GitsrCLI(LightningCLI):
+        def instantiate_trainer(self, **kwargs):
+            # a checkpoint every episode with last.ckpt, unless checkpointing is off or configured by hand
+            trainer = self._get(self.config_init, "trainer", default={})
+            callbacks = list(trainer.get("callbacks") or [])
+            if trainer.get("enable_checkpointing") is not False and not any(
+                    isinstance(c, ModelCheckpoint) for c in callbacks):
+                kwargs["callbacks"] = [*callbacks, ModelCheckpoint(save_last=True)]
+            return super().instantiate_trainer(**kwargs)
+
+    return GitsrCLI(
+        MADQN,
+        ReplayDataModule,
+        args=args,
+        save_config_callback=SaveRunConfig,
+        seed_everything_default=0,
+        trainer_defaults={
+            "max_epochs": 3000,
+            "gradient_clip_val": 10.0,
+            "log_every_n_steps": 50,
+        },
+        parser_kwargs={"prog": "gitsr"} if run else {},
+        run=run,
+    )
+
 
 def _evaluate(args: argparse.Namespace) -> None:
-    from gitsr.evaluation import evaluate_reference
+    from gitsr.evaluation import evaluate_checkpoint, evaluate_reference
 
-    result = evaluate_reference(args.policy, args.episodes, args.seed)
+    if args.checkpoint:
+        result = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed)
+    else:
+        result = evaluate_reference(args.policy, args.episodes, args.seed)
     if not args.per_episode:
         result.pop("per_episode")
     text = json.dumps(result, indent=2)
@@ -23,11 +90,19 @@ def _evaluate(args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="gitsr", description=__doc__)
+    from_command_line = argv is None
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in LIGHTNING_COMMANDS:
+        lightning_cli(None if from_command_line else argv)  # LightningCLI reads sys.argv itself
+        return
+    parser = argparse.ArgumentParser(
+        prog="gitsr", description=f"{__doc__} Run 'gitsr fit --help' for training.")
     commands = parser.add_subparsers(dest="command", required=True)
     ev = commands.add_parser("evaluate", help="evaluate a policy on the off-ramp scenario; prints JSON")
-    ev.add_argument("--policy", choices=["random", "sumo"], required=True,
-                    help="reference policy: uniform random actions, or SUMO's own models driving the CAVs")
+    who = ev.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", choices=["random", "sumo"],
+                     help="reference policy: uniform random actions, or SUMO's own models driving the CAVs")
+    who.add_argument("--checkpoint", help="a checkpoint of 'gitsr fit': its greedy policy, on its env")
     ev.add_argument("--episodes", type=int, default=10)
     ev.add_argument("--seed", type=int, default=0, help="episode k runs on seed + k")
     ev.add_argument("--per-episode", action="store_true", help="also list every episode's metrics")
@@ -36,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         args.func(args)
-    except (ValueError, RuntimeError) as exc:
+    except (ValueError, RuntimeError, FileNotFoundError, KeyError) as exc:
         print(f"gitsr {args.command}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
 

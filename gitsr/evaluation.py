@@ -6,7 +6,8 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-__all__ = ["RandomPolicy", "KeepPolicy", "run_episodes", "summarize", "evaluate_reference", "METRICS"]
+__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "run_episodes", "summarize", "evaluate_reference",
+           "evaluate_checkpoint", "METRICS"]
 
 METRICS = ("success_rate", "collisions", "mean_speed", "return")
 
@@ -32,6 +33,17 @@ class KeepPolicy:
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return self.action
+
+
+class GreedyPolicy:
+    """The greedy policy of a trained :class:`gitsr.rl.MADQN` (no exploration)."""
+
+    def __init__(self, module) -> None:
+        self.module = module.eval()
+        self.rng = np.random.default_rng(0)  # unused at epsilon 0; act() wants one
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self.module.act(obs, 0.0, self.rng)
 
 
 def run_episodes(env, policy: Policy, seeds: Iterable[int]) -> list[dict[str, float]]:
@@ -81,4 +93,37 @@ def evaluate_reference(policy: str, episodes: int, seed: int, env_kwargs: dict[s
     finally:
         env.close()
     return {"policy": policy, "episodes": episodes, "seed": seed, "metrics": summarize(per_episode),
+            "per_episode": per_episode}
+
+
+def evaluate_checkpoint(path: str, episodes: int, seed: int) -> dict:
+    """Evaluate the greedy policy of a ``gitsr fit`` checkpoint on the env it was trained on.
+
+    Seeds ``seed .. seed + episodes - 1`` must stay below ``2**30``: training episodes are
+    seeded from ``[2**30, 2**31)``, so evaluation never replays a training episode.
+    """
+    from pathlib import Path
+
+    import gymnasium as gym
+    import torch
+
+    import gitsr
+    from gitsr.rl import MADQN
+    from gitsr.rl.data import TRAIN_SEED_OFFSET
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    if not 0 <= seed or seed + episodes > TRAIN_SEED_OFFSET:
+        raise ValueError(f"evaluation seeds must lie in [0, 2**30): training episodes use [2**30, 2**31)")
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+    data = checkpoint.get("datamodule_hyper_parameters") or {}
+    module = MADQN.load_from_checkpoint(path, map_location="cpu")
+    env = gym.make(data.get("env_id", gitsr.ENV_ID), **(data.get("env_kwargs") or {}))
+    try:
+        per_episode = run_episodes(env, GreedyPolicy(module), range(seed, seed + episodes))
+    finally:
+        env.close()
+    return {"policy": f"checkpoint:{path}", "episodes": episodes, "seed": seed, "metrics": summarize(per_episode),
             "per_episode": per_episode}

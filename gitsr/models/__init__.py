@@ -1,0 +1,6 @@
+"""Compositions of encoders into Q-networks over the env's observations."""
+
+from gitsr.models.branches import FeatureListBranch, GraphBranch, GridBranch
+from gitsr.models.q_network import ConcatFusion, QNetwork
+
+__all__ = ["ConcatFusion", "FeatureListBranch", "GraphBranch", "GridBranch", "QNetwork"]

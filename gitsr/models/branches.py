@@ -1,0 +1,108 @@
+"""Branches: the env's observation dictionary in, per-CAV embeddings out.
+
+A branch knows the observation layout of :class:`gitsr.envs.HighwayOffRampEnv`
+(keys, CAVs in the first slots) and turns it into the tensors a reusable encoder
+of :mod:`gitsr.encoders` takes; the encoder itself knows nothing of the env.
+Each branch lists the observation keys it reads in ``obs_keys`` (the replay buffer
+stores only those) and returns ``(B, n_cavs, out_dim)``, zero on absent CAVs.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["GridBranch", "GraphBranch", "FeatureListBranch"]
+
+
+def _check_width(encoder: nn.Module, width: int, what: str) -> None:
+    expected = getattr(encoder, "in_dim", None)
+    if expected is not None and expected != width:
+        raise ValueError(f"{what} makes tokens of {width} values but its encoder "
+                         f"{type(encoder).__name__} has in_dim={expected}; set in_dim: {width} in the recipe")
+
+
+class GridBranch(nn.Module):
+    """The scene representation SR: one occupancy-grid token per CAV, through ``encoder``.
+
+    Args:
+        encoder: a token encoder, ``encoder(tokens (B, C, D), mask (B, C))``, with ``out_dim``
+            (e.g. :class:`~gitsr.encoders.SceneTransformer` or :class:`~gitsr.encoders.TokenMLP`).
+        frame: ``"agent"`` (default): each CAV's own agent-centric grid, ``n_lanes * grid_cells``
+            values (153 by default). ``"scene"``: the whole-road grid plus a one-hot grid of the
+            CAV's own cell, ``2 * n_lanes * scene_cells`` values (1200 by default).
+    """
+
+    def __init__(self, encoder: nn.Module, frame: Literal["agent", "scene"] = "agent") -> None:
+        super().__init__()
+        if frame not in ("agent", "scene"):
+            raise ValueError(f"frame must be 'agent' or 'scene', got {frame!r}")
+        self.encoder, self.frame = encoder, frame
+        self.out_dim = encoder.out_dim
+        self.obs_keys = ("agent_grid", "agent_mask") if frame == "agent" else ("scene_grid", "scene_ego", "agent_mask")
+
+    def tokens(self, obs: dict[str, Tensor]) -> Tensor:
+        mask = obs["agent_mask"]
+        if self.frame == "agent":
+            return obs["agent_grid"].flatten(2)
+        grid = obs["scene_grid"]  # (B, L, S)
+        B, L, S = grid.shape
+        C = mask.shape[1]
+        ego = torch.zeros(B, C, L * S, dtype=grid.dtype, device=grid.device)
+        where = (obs["scene_ego"][..., 0] * S + obs["scene_ego"][..., 1]).long()
+        ego.scatter_(2, where.unsqueeze(-1), mask.to(grid.dtype).unsqueeze(-1))
+        return torch.cat([grid.flatten(1).unsqueeze(1).expand(B, C, L * S), ego], dim=-1)
+
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
+        tokens = self.tokens(obs)
+        _check_width(self.encoder, tokens.shape[-1], f"GridBranch(frame={self.frame!r})")
+        return self.encoder(tokens, obs["agent_mask"])
+
+
+class GraphBranch(nn.Module):
+    """Spatial interactions: ``encoder`` over the graph G = (N, E), CAV rows kept through M.
+
+    Args:
+        encoder: a graph encoder, ``encoder(x (B, V, F), adj (B, V, V), mask (B, V))`` returning
+            per-vehicle embeddings, with ``out_dim`` (e.g. :class:`~gitsr.encoders.GraphEncoder`).
+    """
+
+    obs_keys = ("features", "adjacency", "vehicle_mask", "cav_mask", "agent_mask")
+
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.out_dim = encoder.out_dim
+
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
+        x = obs["features"]
+        _check_width(self.encoder, x.shape[-1], "GraphBranch")
+        h = self.encoder(x, obs["adjacency"], obs["vehicle_mask"])
+        C = obs["agent_mask"].shape[1]  # CAVs take the first slots; M keeps the present ones
+        return h[:, :C] * obs["cav_mask"][:, :C].unsqueeze(-1).to(h.dtype)
+
+
+class FeatureListBranch(nn.Module):
+    """The MADQN feature list: for each CAV its own row of N next to the whole flattened N.
+
+    Args:
+        encoder: a token encoder (e.g. :class:`~gitsr.encoders.TokenMLP`) with
+            ``in_dim = F * (1 + V)`` (150 by default: 10 features, 14 vehicles).
+    """
+
+    obs_keys = ("features", "agent_mask")
+
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.out_dim = encoder.out_dim
+
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
+        x, mask = obs["features"], obs["agent_mask"]
+        B, V, F = x.shape
+        C = mask.shape[1]
+        tokens = torch.cat([x[:, :C], x.reshape(B, 1, V * F).expand(B, C, V * F)], dim=-1)
+        _check_width(self.encoder, tokens.shape[-1], "FeatureListBranch")
+        return self.encoder(tokens, mask)

@@ -1,0 +1,157 @@
+"""Experience from the env: a replay datamodule whose dataset plays one episode per epoch."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Iterator
+
+import gymnasium as gym
+import lightning as L
+import numpy as np
+from torch.utils.data import DataLoader, IterableDataset
+
+from gitsr.rl.replay import ReplayBuffer
+
+__all__ = ["ReplayDataModule", "EpisodeStream", "TRAIN_SEED_OFFSET"]
+
+# training episodes are seeded from [2**30, 2**31): evaluation seeds below 2**30 never repeat one
+TRAIN_SEED_OFFSET = 2**30
+
+
+class EpisodeStream(IterableDataset):
+    """One training episode per iteration: steps the env epsilon-greedily and yields sampled batches.
+
+    Lightning takes one pass over it as one epoch, so an epoch is one episode and
+    ``trainer.max_epochs`` counts training episodes. A batch is yielded every
+    ``train_every`` env steps (one update each).
+    """
+
+    def __init__(self, datamodule: "ReplayDataModule") -> None:
+        self.dm = datamodule
+
+    def __iter__(self) -> Iterator[dict]:
+        dm = self.dm
+        dm.warm_up()
+        module = dm.trainer.lightning_module
+        env, buffer = dm.env, dm.buffer
+        obs, _ = env.reset(seed=dm.next_episode_seed())
+        steps, start = 0, time.perf_counter()
+        while True:
+            epsilon = dm.epsilon
+            action = module.act(obs, epsilon, dm.rng)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            buffer.add(obs, action, reward, next_obs, terminated)
+            dm.env_steps += 1
+            steps += 1
+            obs = next_obs
+            if dm.env_steps % dm.train_every == 0:
+                yield buffer.sample(dm.batch_size)
+            if terminated or truncated:
+                break
+        dm.episodes += 1
+        dm.last_episode = dict(info["metrics"], epsilon=epsilon, episode_steps=float(steps),
+                               env_steps=float(dm.env_steps),
+                               env_steps_per_s=steps / max(time.perf_counter() - start, 1e-9))
+
+
+class ReplayDataModule(L.LightningDataModule):
+    """The experience source of DQN training: the env (in this process), the replay buffer and
+    the exploration schedule.
+
+    Before the first training episode ``warmup_steps`` transitions of uniformly random actions
+    fill the buffer (paper: 20000). Then every step picks, for each CAV independently, a random
+    action with probability ``epsilon`` and the greedy one otherwise; ``epsilon`` falls linearly
+    from ``epsilon_start`` to ``epsilon_end`` over ``epsilon_decay_steps`` training env steps.
+
+    The env-step and episode counts and the generators are checkpointed, so a resumed run
+    continues the epsilon schedule. The buffer itself is not (up to 1e6 transitions): a
+    resumed run first refills ``warmup_steps`` random transitions, which do not move the
+    schedule.
+
+    Args:
+        env_id: a registered gymnasium id (default ``"gitsr/HighwayOffRamp-v0"``).
+        env_kwargs: keyword arguments of the env.
+        batch_size: transitions per update (default ``32``).
+        buffer_size: replay capacity (default ``1_000_000``).
+        warmup_steps: random transitions before training (default ``20000``).
+        epsilon_start: (default ``0.99``).
+        epsilon_end: (default ``0.001``).
+        epsilon_decay_steps: (default ``40000``).
+        train_every: env steps per update (default ``1``).
+        seed: seeds the episodes (drawn in ``[2**30, 2**31)``), exploration and sampling.
+    """
+
+    def __init__(self, env_id: str = "gitsr/HighwayOffRamp-v0", env_kwargs: dict[str, Any] | None = None,
+                 batch_size: int = 32, buffer_size: int = 1_000_000, warmup_steps: int = 20_000,
+                 epsilon_start: float = 0.99, epsilon_end: float = 0.001, epsilon_decay_steps: int = 40_000,
+                 train_every: int = 1, seed: int = 0) -> None:
+        super().__init__()
+        for name, value in (("batch_size", batch_size), ("buffer_size", buffer_size), ("train_every", train_every),
+                            ("epsilon_decay_steps", epsilon_decay_steps)):
+            if value < 1:
+                raise ValueError(f"{name} must be at least 1, got {value}")
+        if warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be non-negative, got {warmup_steps}")
+        if not 0.0 <= epsilon_end <= epsilon_start <= 1.0:
+            raise ValueError(f"need 0 <= epsilon_end <= epsilon_start <= 1, got {epsilon_end}, {epsilon_start}")
+        self.save_hyperparameters()
+        self.env_id, self.env_kwargs = env_id, dict(env_kwargs or {})
+        self.batch_size, self.buffer_size, self.warmup_steps = batch_size, buffer_size, warmup_steps
+        self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps = epsilon_start, epsilon_end, epsilon_decay_steps
+        self.train_every, self.seed = train_every, seed
+        self.env = None
+        self.buffer: ReplayBuffer | None = None
+        self.env_steps = 0  # training env steps (not warm-up): the epsilon schedule's clock
+        self.episodes = 0
+        self.rng = np.random.default_rng(seed)  # exploration
+        self.seed_rng = np.random.default_rng([seed, 1])  # episode seeds
+        self.last_episode: dict[str, float] = {}
+
+    @property
+    def epsilon(self) -> float:
+        frac = min(self.env_steps / self.epsilon_decay_steps, 1.0)
+        return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+    def next_episode_seed(self) -> int:
+        return int(self.seed_rng.integers(TRAIN_SEED_OFFSET, 2 * TRAIN_SEED_OFFSET))
+
+    def setup(self, stage: str) -> None:
+        if self.env is None:
+            import gitsr  # noqa: F401  (registers the env id)
+
+            self.env = gym.make(self.env_id, **self.env_kwargs)
+        if self.buffer is None:
+            keys = self.trainer.lightning_module.obs_keys
+            self.buffer = ReplayBuffer(self.buffer_size, self.env.observation_space, keys,
+                                       n_agents=self.env.action_space.shape[0], seed=self.seed)
+
+    def warm_up(self) -> None:
+        """Fill the buffer to ``warmup_steps`` with uniformly random actions."""
+        env, buffer = self.env, self.buffer
+        target = min(self.warmup_steps, buffer.capacity)
+        while len(buffer) < target:
+            obs, _ = env.reset(seed=self.next_episode_seed())
+            done = False
+            while not done and len(buffer) < target:
+                action = self.rng.integers(0, env.action_space.nvec)
+                next_obs, reward, terminated, truncated, _ = env.step(action)
+                buffer.add(obs, action, reward, next_obs, terminated)
+                obs, done = next_obs, terminated or truncated
+
+    def train_dataloader(self) -> DataLoader:
+        # batch_size=None: the stream yields whole batches; num_workers=0: libsumo is one simulation per process
+        return DataLoader(EpisodeStream(self), batch_size=None, num_workers=0)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"env_steps": self.env_steps, "episodes": self.episodes,
+                "rng": self.rng.bit_generator.state, "seed_rng": self.seed_rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.env_steps, self.episodes = int(state["env_steps"]), int(state["episodes"])
+        self.rng.bit_generator.state = state["rng"]
+        self.seed_rng.bit_generator.state = state["seed_rng"]
+
+    def teardown(self, stage: str) -> None:
+        if self.env is not None:
+            self.env.close()
+            self.env = None

@@ -1,0 +1,134 @@
+"""Multi-agent DQN as a LightningModule: one Q-network, Q-values for every CAV, a shared reward."""
+
+from __future__ import annotations
+
+import copy
+
+import lightning as L
+import numpy as np
+import torch
+import torch.nn.functional as F
+from lightning.pytorch.cli import OptimizerCallable
+from torch import Tensor, nn
+
+__all__ = ["MADQN"]
+
+
+def _from_config() -> bool:
+    try:  # Lightning's own marker of a module being built by LightningCLI
+        from lightning.pytorch.core.mixins.hparams_mixin import _given_hyperparameters
+    except ImportError:
+        return False
+    return _given_hyperparameters.get() is not None
+
+
+class MADQN(L.LightningModule):
+    r"""MADQN (GITSR paper, "Decision-making with RL"): DQN with one network for all CAVs.
+
+    For a transition ``(s, a, r, s', terminated)`` and every CAV ``i`` present in ``s``:
+    ``y_i = r + gamma * (1 - terminated) * alive_i(s') * max_a Q_target(s', a)_i`` (double
+    DQN: the online network picks the action, the target network values it); a CAV gone
+    from ``s'`` (exited, collided) bootstraps nothing, and a truncated episode bootstraps
+    as usual. The loss is the Huber loss between ``Q(s, a_i)_i`` and ``y_i``, averaged over
+    the present CAVs. The target network is a copy of the online one, synced every
+    ``target_sync_every`` updates. Gradient clipping is the trainer's ``gradient_clip_val``.
+
+    Experience comes from :class:`gitsr.rl.ReplayDataModule`, which calls :meth:`act`.
+
+    Args:
+        q_network: ``obs -> (B, C, n_actions)`` with ``obs_keys`` (a :class:`gitsr.models.QNetwork`).
+        optimizer: builds the optimizer from the parameters (default ``torch.optim.Adam``;
+            the recipes set the paper's ``lr: 1e-4``).
+        gamma: discount (default ``0.9``).
+        double_dqn: use double DQN targets (default ``False``).
+        target_sync_every: updates between hard target syncs (default ``500``).
+        huber_delta: (default ``1.0``).
+    """
+
+    def __init__(self, q_network: nn.Module, optimizer: OptimizerCallable = torch.optim.Adam, gamma: float = 0.9,
+                 double_dqn: bool = False, target_sync_every: int = 500, huber_delta: float = 1.0) -> None:
+        super().__init__()
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+        if target_sync_every < 1:
+            raise ValueError(f"target_sync_every must be at least 1, got {target_sync_every}")
+        # From a LightningCLI config the hyperparameters are that config (class paths and init args), which
+        # load_from_checkpoint rebuilds the network from; built in Python the network and optimizer are
+        # objects, not hyperparameters: load_from_checkpoint(path, q_network=...) then.
+        self.save_hyperparameters(ignore=[] if _from_config() else ["q_network", "optimizer"])
+        self.q_network = q_network
+        self.target_network = copy.deepcopy(q_network).requires_grad_(False)
+        self.optimizer_factory = optimizer
+        self.gamma, self.double_dqn = gamma, double_dqn
+        self.target_sync_every, self.huber_delta = target_sync_every, huber_delta
+        self._loss_sum, self._loss_count = 0.0, 0  # training loss since it was last logged
+
+    @property
+    def obs_keys(self) -> tuple[str, ...]:
+        return tuple(self.q_network.obs_keys)
+
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
+        return self.q_network(obs)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator) -> np.ndarray:
+        """Epsilon-greedy actions for one (unbatched) env observation, each CAV exploring on its own."""
+        n_agents = obs["agent_mask"].shape[0]
+        n_actions = self.q_network.n_actions
+        explore = rng.random(n_agents) < epsilon
+        action = rng.integers(0, n_actions, n_agents)
+        if not explore.all():
+            batch = {k: torch.as_tensor(obs[k], device=self.device).unsqueeze(0) for k in self.obs_keys}
+            greedy = self.q_network(batch)[0].argmax(-1).cpu().numpy()
+            action = np.where(explore, action, greedy)
+        return action
+
+    def td_loss(self, batch: dict) -> Tensor:
+        obs, next_obs = batch["obs"], batch["next_obs"]
+        q = self.q_network(obs).gather(-1, batch["action"].unsqueeze(-1)).squeeze(-1)  # (B, C)
+        with torch.no_grad():
+            q_next = self.target_network(next_obs)
+            if self.double_dqn:
+                best = self.q_network(next_obs).argmax(-1, keepdim=True)
+                value = q_next.gather(-1, best).squeeze(-1)
+            else:
+                value = q_next.max(-1).values
+            alive = next_obs["agent_mask"].bool() & ~batch["terminated"].bool().unsqueeze(-1)
+            target = batch["reward"].to(q.dtype).unsqueeze(-1) + self.gamma * value * alive
+        mask = obs["agent_mask"].to(q.dtype)
+        loss = F.huber_loss(q, target, reduction="none", delta=self.huber_delta)
+        return (loss * mask).sum() / mask.sum().clamp(min=1.0)
+
+    def training_step(self, batch: dict, batch_idx: int) -> Tensor:
+        loss = self.td_loss(batch)
+        # self.log costs about 1 ms, an eighth of an update: call it only on the steps the trainer writes
+        # (Lightning writes when (global_step + 1) % log_every_n_steps == 0), with the mean loss since the last
+        self._loss_sum = self._loss_sum + loss.detach()
+        self._loss_count += 1
+        every = max(self.trainer.log_every_n_steps, 1)
+        if (self.global_step + 1) % every == 0:
+            self.log("train/loss", self._loss_sum / self._loss_count, on_step=True, on_epoch=False, prog_bar=True,
+                     batch_size=batch["reward"].shape[0])
+            self._loss_sum, self._loss_count = 0.0, 0
+        return loss
+
+    def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
+        if self.global_step % self.target_sync_every == 0:
+            self.sync_target()
+
+    def sync_target(self) -> None:
+        self.target_network.load_state_dict(self.q_network.state_dict())
+
+    def on_train_epoch_end(self) -> None:
+        """One epoch is one training episode: log its metrics."""
+        dm = getattr(self.trainer, "datamodule", None)
+        episode = getattr(dm, "last_episode", None)
+        if not episode:
+            return
+        for name in ("return", "success_rate", "collisions"):
+            self.log(f"episode/{name}", episode[name], prog_bar=True)
+        for name in ("mean_speed", "epsilon", "episode_steps", "env_steps", "env_steps_per_s"):
+            self.log(f"episode/{name}", episode[name])
+
+    def configure_optimizers(self):
+        return self.optimizer_factory(self.q_network.parameters())

@@ -1,0 +1,39 @@
+"""Observation batches with the env's exact layout, built without SUMO from random scenes."""
+
+import numpy as np
+import torch
+
+from gitsr.envs.observation import ObservationBuilder, SceneGeometry, VehicleState
+
+GEO = SceneGeometry(road_length=400.0, n_lanes=3, v_max=25.0, n_cavs=4, n_exits=2)
+N_VEHICLES = 14
+
+
+def random_obs(rng: np.random.Generator, p_present: float = 0.8) -> dict:
+    s = VehicleState.empty(N_VEHICLES)
+    s.present[:] = rng.random(N_VEHICLES) < p_present
+    s.present[0] = True
+    s.x[:] = rng.uniform(5, 395, N_VEHICLES)
+    s.v[:] = rng.uniform(0, 25, N_VEHICLES)
+    s.lane[:] = rng.integers(0, 3, N_VEHICLES)
+    s.vtype[:] = [1, 1, 2, 2] + [3] * 10
+    return ObservationBuilder(GEO)(s)
+
+
+def obs_batch(batch: int = 3, seed: int = 0, p_present: float = 0.8) -> dict:
+    rng = np.random.default_rng(seed)
+    samples = [random_obs(rng, p_present) for _ in range(batch)]
+    return {k: torch.from_numpy(np.stack([s[k] for s in samples])) for k in samples[0]}
+
+
+def permute_cavs(obs: dict, perm: list[int]) -> dict:
+    """The same scene with the CAV slots reordered (HDV slots unchanged)."""
+    p = torch.tensor(perm)
+    full = torch.cat([p, torch.arange(len(perm), N_VEHICLES)])
+    out = dict(obs)
+    for k in ("agent_grid", "scene_ego", "agent_mask"):
+        out[k] = obs[k][:, p]
+    for k in ("features", "vehicle_mask", "cav_mask"):
+        out[k] = obs[k][:, full]
+    out["adjacency"] = obs["adjacency"][:, full][:, :, full]
+    return out

@@ -1,0 +1,107 @@
+import copy
+
+import pytest
+import torch
+from torch_geometric.nn import DenseGCNConv
+
+from gitsr.encoders import GraphEncoder, SceneTransformer, TokenMLP
+from gitsr.models import FeatureListBranch, GraphBranch, GridBranch, QNetwork
+from tests.helpers import obs_batch, permute_cavs
+
+
+def gitsr_net(frame="agent"):
+    torch.manual_seed(0)
+    dim = 153 if frame == "agent" else 1200
+    return QNetwork([GridBranch(SceneTransformer(dim, embed_dim=32, heads=2, head_dim=16), frame=frame),
+                     GraphBranch(GraphEncoder(10, hidden_dim=32, conv=DenseGCNConv))], head_hidden=[64]).eval()
+
+
+def test_gitsr_q_values_for_every_cav():
+    net = gitsr_net()
+    obs = obs_batch(5)
+    q = net(obs)
+    assert q.shape == (5, 4, 9)
+    assert net.obs_keys == ("adjacency", "agent_grid", "agent_mask", "cav_mask", "features", "vehicle_mask")
+
+
+@pytest.mark.parametrize("frame", ["agent", "scene"])
+def test_cav_permutation_equivariance(frame):
+    net = gitsr_net(frame)
+    obs = obs_batch(3, p_present=1.0)
+    perm = [2, 0, 3, 1]
+    torch.testing.assert_close(net(permute_cavs(obs, perm)), net(obs)[:, perm])
+
+
+def test_absent_cav_slot_content_is_ignored():
+    net = gitsr_net()
+    obs = obs_batch(2, seed=1)
+    obs["agent_mask"][:, 3] = 0
+    obs["cav_mask"][:, 3] = 0
+    obs["vehicle_mask"][:, 3] = 0
+    obs["adjacency"][:, 3, :] = 0
+    obs["adjacency"][:, :, 3] = 0
+    noisy = {k: v.clone() for k, v in obs.items()}
+    noisy["agent_grid"][:, 3] = 0.7
+    noisy["features"][:, 3] = 3.0
+    torch.testing.assert_close(net(noisy)[:, :3], net(obs)[:, :3])
+
+
+def test_scene_tokens_mark_each_cavs_own_cell():
+    obs = obs_batch(2)
+    branch = GridBranch(TokenMLP(1200), frame="scene")
+    tokens = branch.tokens(obs)
+    assert tokens.shape == (2, 4, 1200)
+    torch.testing.assert_close(tokens[:, :, :600], obs["scene_grid"].flatten(1)[:, None].expand(2, 4, 600))
+    for b in range(2):
+        for i in range(4):
+            ego = tokens[b, i, 600:].view(3, 200)
+            if obs["agent_mask"][b, i]:
+                lane, col = obs["scene_ego"][b, i].tolist()
+                assert ego.sum() == 1 and ego[lane, col] == 1
+            else:
+                assert ego.sum() == 0
+
+
+def test_graph_branch_keeps_the_cav_rows():
+    torch.manual_seed(0)
+    enc = GraphEncoder(10, hidden_dim=8)
+    obs = obs_batch(2, seed=3)
+    obs["cav_mask"][0, 1] = 0
+    out = GraphBranch(enc)(obs)
+    full = enc(obs["features"], obs["adjacency"], obs["vehicle_mask"])
+    assert out.shape == (2, 4, 8)
+    torch.testing.assert_close(out[1], full[1, :4])
+    assert out[0, 1].abs().sum() == 0
+
+
+def test_feature_list_branch():
+    obs = obs_batch(2)
+    out = FeatureListBranch(TokenMLP(150, out_dim=16))(obs)
+    assert out.shape == (2, 4, 16)
+
+
+def test_deepcopy_and_state_dict_round_trip():
+    net, obs = gitsr_net(), obs_batch(2)
+    torch.testing.assert_close(copy.deepcopy(net)(obs), net(obs))
+    other = gitsr_net()
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(1.0)
+    other.load_state_dict(net.state_dict())
+    torch.testing.assert_close(other(obs), net(obs))
+
+
+def test_mismatched_widths_and_bad_config_are_named():
+    obs = obs_batch(1)
+    with pytest.raises(ValueError, match="in_dim: 153"):
+        GridBranch(SceneTransformer(150))(obs)
+    with pytest.raises(ValueError, match="in_dim: 150"):
+        FeatureListBranch(TokenMLP(10))(obs)
+    with pytest.raises(ValueError, match="frame"):
+        GridBranch(TokenMLP(153), frame="bird")
+    with pytest.raises(ValueError, match="at least one branch"):
+        QNetwork([])
+    with pytest.raises(ValueError, match="not a branch"):
+        QNetwork([TokenMLP(3)])
+    with pytest.raises(KeyError, match="agent_grid"):
+        gitsr_net()({k: v for k, v in obs.items() if k != "agent_grid"})

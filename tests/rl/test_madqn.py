@@ -1,0 +1,106 @@
+import copy
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from gitsr.encoders import SceneTransformer
+from gitsr.models import GridBranch, QNetwork
+from gitsr.rl import MADQN
+from tests.helpers import obs_batch
+
+
+def module(**kwargs):
+    torch.manual_seed(0)
+    net = QNetwork([GridBranch(SceneTransformer(153, embed_dim=16, heads=2, head_dim=8))], head_hidden=[32])
+    return MADQN(net, **kwargs)
+
+
+def batch(seed=0, terminated=(False, True, False)):
+    obs, next_obs = obs_batch(3, seed=seed), obs_batch(3, seed=seed + 100)
+    next_obs["agent_mask"][2, 1] = 0  # CAV 1 left the road in the third transition
+    return {"obs": obs, "next_obs": next_obs, "action": torch.tensor([[0, 1, 2, 3], [4, 5, 6, 7], [8, 0, 1, 2]]),
+            "reward": torch.tensor([1.0, -9.0, 3.0]), "terminated": torch.tensor(terminated)}
+
+
+@pytest.mark.parametrize("double", [False, True])
+def test_td_loss_matches_the_formula(double):
+    m = module(gamma=0.9, double_dqn=double)
+    with torch.no_grad():  # make the target network differ from the online one
+        for p in m.target_network.parameters():
+            p.mul_(0.5)
+    b = batch()
+    q = m.q_network(b["obs"]).gather(-1, b["action"][..., None])[..., 0]
+    q_next = m.target_network(b["next_obs"])
+    if double:
+        v = q_next.gather(-1, m.q_network(b["next_obs"]).argmax(-1, keepdim=True))[..., 0]
+    else:
+        v = q_next.max(-1).values
+    alive = b["next_obs"]["agent_mask"].bool() & ~b["terminated"][:, None]
+    y = b["reward"][:, None] + 0.9 * v * alive
+    mask = b["obs"]["agent_mask"].bool()
+    want = F.huber_loss(q[mask], y[mask].detach())
+    torch.testing.assert_close(m.td_loss(b), want)
+
+
+def test_terminated_does_not_bootstrap_but_truncated_does():
+    m = module(gamma=0.9)
+    b_term, b_trunc = batch(terminated=(True, True, True)), batch(terminated=(False, False, False))
+    # with gamma = 0 both equal the one-step loss; with bootstrapping only the truncated one changes
+    m0 = module(gamma=0.0)
+    torch.testing.assert_close(m.td_loss(b_term), m0.td_loss(b_term))
+    assert not torch.allclose(m.td_loss(b_trunc), m0.td_loss(b_trunc))
+
+
+def test_absent_cavs_do_not_count():
+    m = module()
+    b = batch()
+    b["obs"]["agent_mask"][:, 3] = 0
+    loss = m.td_loss(b)
+    b["action"][:, 3] = (b["action"][:, 3] + 4) % 9  # another action for the absent CAV
+    torch.testing.assert_close(m.td_loss(b), loss)
+    b["obs"]["agent_mask"][:] = 0
+    assert m.td_loss(b) == 0  # no CAV anywhere: no loss (and no NaN)
+
+
+def test_target_network_is_a_copy_synced_on_demand():
+    m = module()
+    b = batch()
+    torch.testing.assert_close(m.target_network(b["obs"]), m.q_network(b["obs"]))
+    assert all(not p.requires_grad for p in m.target_network.parameters())
+    opt = torch.optim.Adam(m.q_network.parameters(), lr=1e-2)
+    m.td_loss(b).backward()
+    opt.step()
+    assert not torch.allclose(m.target_network(b["obs"]), m.q_network(b["obs"]))
+    m.sync_target()
+    torch.testing.assert_close(m.target_network(b["obs"]), m.q_network(b["obs"]))
+
+
+def test_state_dict_and_deepcopy_round_trip():
+    m, b = module(), batch()
+    twin = copy.deepcopy(m)
+    torch.testing.assert_close(twin.td_loss(b), m.td_loss(b))
+    other = module()
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(0.3)
+    other.load_state_dict(m.state_dict())
+    torch.testing.assert_close(other.td_loss(b), m.td_loss(b))
+
+
+def test_act_is_greedy_at_zero_and_random_at_one():
+    m = module()
+    obs = {k: v[0].numpy() for k, v in obs_batch(1).items()}
+    greedy = m.q_network({k: torch.as_tensor(v)[None] for k, v in obs.items()})[0].argmax(-1).numpy()
+    rng = np.random.default_rng(0)
+    assert (m.act(obs, 0.0, rng) == greedy).all()
+    draws = np.stack([m.act(obs, 1.0, rng) for _ in range(300)])
+    assert set(np.unique(draws)) == set(range(9))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="gamma"):
+        module(gamma=1.5)
+    with pytest.raises(ValueError, match="target_sync_every"):
+        module(target_sync_every=0)

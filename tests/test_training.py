@@ -1,0 +1,109 @@
+"""Real short fits on SUMO through the gitsr command, each in its own process (libsumo: one per process)."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+RECIPE = str(Path(__file__).parents[1] / "recipes" / "quick.yaml")
+SMALL = ["--data.warmup_steps=64", "--data.buffer_size=4000", "--data.epsilon_decay_steps=200",
+         "--trainer.enable_progress_bar=false", "--trainer.log_every_n_steps=1"]
+
+
+def gitsr(*args, cwd=None):
+    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", *args], capture_output=True, text=True, timeout=600,
+                          cwd=cwd)
+    return proc
+
+
+def fit(out: Path, *extra, episodes=2):
+    out.mkdir(parents=True, exist_ok=True)
+    proc = gitsr("fit", "--config", RECIPE, f"--trainer.max_epochs={episodes}", *SMALL,
+                 "--trainer.logger=lightning.pytorch.loggers.CSVLogger", f"--trainer.logger.save_dir={out}", *extra,
+                 cwd=out)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (metrics_file,) = out.rglob("metrics.csv")  # <save_dir>/<logger name>/version_0
+    return metrics_file.parent
+
+
+def metrics(run: Path) -> list[dict]:
+    with open(run / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def column(rows, name):
+    return [float(r[name]) for r in rows if r.get(name)]
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    return fit(tmp_path_factory.mktemp("first"))
+
+
+def test_fit_logs_every_episode_and_writes_a_checkpoint(first_run):
+    rows = metrics(first_run)
+    for name in ("episode/return", "episode/success_rate", "episode/collisions", "episode/mean_speed",
+                 "episode/epsilon", "episode/env_steps_per_s"):
+        assert len(column(rows, name)) == 2, name
+    assert len(column(rows, "train/loss")) > 10
+    assert (first_run / "checkpoints" / "last.ckpt").is_file()
+    assert (first_run / "config.yaml").is_file()
+
+
+def test_evaluate_loads_the_checkpoint(first_run):
+    ckpt = first_run / "checkpoints" / "last.ckpt"
+    proc = gitsr("evaluate", "--checkpoint", str(ckpt), "--episodes", "2", "--seed", "0")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout)
+    assert result["policy"] == f"checkpoint:{ckpt}" and result["episodes"] == 2
+    assert set(result["metrics"]) == {"success_rate", "collisions", "mean_speed", "return"}
+    bad = gitsr("evaluate", "--checkpoint", str(ckpt), "--episodes", "2", "--seed", str(2**30))
+    assert bad.returncode == 2 and "2**30" in bad.stderr
+
+
+def test_same_seed_gives_the_same_losses(first_run, tmp_path):
+    again = fit(tmp_path)
+    assert column(metrics(again), "train/loss") == column(metrics(first_run), "train/loss")
+    other = fit(tmp_path / "other", "--seed_everything=1", "--data.seed=1")
+    assert column(metrics(other), "train/loss") != column(metrics(first_run), "train/loss")
+
+
+def test_resume_continues_the_step_count_and_epsilon(first_run, tmp_path):
+    ckpt = first_run / "checkpoints" / "last.ckpt"
+    state = torch.load(ckpt, weights_only=False)
+    steps_before, global_before = state["ReplayDataModule"]["env_steps"], state["global_step"]
+    eps_before = column(metrics(first_run), "episode/epsilon")[-1]
+    resumed = fit(tmp_path, f"--ckpt_path={ckpt}", episodes=4)
+    rows = metrics(resumed)
+    env_steps, eps = column(rows, "episode/env_steps"), column(rows, "episode/epsilon")
+    assert len(env_steps) == 2  # episodes 3 and 4 only
+    assert env_steps[0] > steps_before and eps[0] < eps_before
+    assert [int(float(r["epoch"])) for r in rows if r.get("episode/env_steps")] == [2, 3]
+    after = torch.load(resumed / "checkpoints" / "last.ckpt", weights_only=False)
+    assert after["global_step"] > global_before and after["ReplayDataModule"]["episodes"] == 4
+
+
+def test_wandb_offline_runs_share_a_folder(tmp_path):
+    for _ in range(2):
+        proc = gitsr("fit", "--config", RECIPE, "--trainer.max_epochs=1", *SMALL, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = sorted((tmp_path / "runs" / "wandb").glob("offline-run-*"))
+    assert len(runs) == 2 and all(list(r.glob("run-*.wandb")) for r in runs)
+    configs = sorted((tmp_path / "runs" / "gitsr").glob("*/config.yaml"))
+    assert len(configs) == 2  # each run keeps its own config next to its checkpoints
+
+
+def test_bad_config_is_named(tmp_path):
+    proc = gitsr("fit", "--config", RECIPE, "--model.q_network.init_args.branches.0.init_args.encoder.class_path="
+                 "gitsr.encoders.NoSuchEncoder", "--trainer.logger=false", cwd=tmp_path)
+    assert proc.returncode != 0 and "NoSuchEncoder" in proc.stderr
+    proc = gitsr("fit", "--config", RECIPE, "--model.gama=0.5", "--trainer.logger=false", cwd=tmp_path)
+    assert proc.returncode != 0 and "gama" in proc.stderr
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(Path(RECIPE).read_text().replace("in_dim: 153", "in_dim: 150"))
+    proc = gitsr("fit", "--config", str(bad), "--trainer.max_epochs=1", *SMALL, "--trainer.logger=false", cwd=tmp_path)
+    assert proc.returncode != 0 and "in_dim: 153" in proc.stderr
