@@ -7,7 +7,8 @@ All in one process, one after the other, so the ratio is measured under the same
 2. ``lightning``: ``MADQN`` updates run by a ``Trainer`` (same recipe, clipping, optimizer)
    over the same replayed batches, no env stepping.
 3. ``end_to_end``: ``gitsr fit`` of the recipe for a few episodes after a short warm-up:
-   env steps per second with one update per step, as logged per episode.
+   env steps per second as logged per episode, with one update per env step and with the
+   recipe's own ``train_every``; the paper-scale projection uses the recipe's.
 
 Batches come from a replay buffer filled with real env transitions (random actions).
 
@@ -102,15 +103,17 @@ def lightning_loop(cli, batches: list[dict]) -> float:
     return statistics.median(times)
 
 
-def end_to_end(episodes: int, tmp: str) -> dict:
-    """env steps/s of `gitsr fit` (one update per env step), per the logged episodes."""
+def end_to_end(episodes: int, tmp: str, train_every: int | None = None) -> dict:
+    """env steps/s of `gitsr fit`, per the logged episodes (``train_every``: the recipe's if None)."""
     import csv
     import subprocess
 
     subprocess.run([sys.executable, "-m", "gitsr.cli", "fit", "--config", str(RECIPE),
                     f"--trainer.max_epochs={episodes}", "--data.warmup_steps=500", "--trainer.enable_progress_bar=false",
                     "--trainer.logger=lightning.pytorch.loggers.CSVLogger", f"--trainer.logger.save_dir={tmp}",
-                    f"--trainer.default_root_dir={tmp}"], check=True, capture_output=True, cwd=tmp)
+                    f"--trainer.default_root_dir={tmp}",
+                    *([f"--data.train_every={train_every}"] if train_every else [])],
+                   check=True, capture_output=True, cwd=tmp)
     metrics = next(Path(tmp).rglob("metrics.csv"))
     rows = [r for r in csv.DictReader(open(metrics)) if r.get("episode/env_steps_per_s")]
     steps = [float(r["episode/episode_steps"]) for r in rows]
@@ -133,13 +136,16 @@ def main() -> None:
         batches = replay_batches(cli.model, args.updates)
         bare = bare_loop(cli.model.q_network, batches)
         light = lightning_loop(cli, batches)
-        e2e = end_to_end(args.episodes, tmp)
+    with tempfile.TemporaryDirectory() as tmp1, tempfile.TemporaryDirectory() as tmp2:
+        every_step = end_to_end(args.episodes, tmp1, train_every=1)
+        e2e = end_to_end(args.episodes, tmp2)
     length = args.episode_steps or e2e["mean_episode_steps"]
     projected_min = 3000 * length / e2e["env_steps_per_s"] / 60
     print(json.dumps({
         "torch_threads": torch.get_num_threads(),
         "update_ms": {"bare_pytorch": 1e3 * bare, "lightning_madqn": 1e3 * light, "ratio": light / bare},
-        "end_to_end": e2e,
+        "end_to_end_one_update_per_step": every_step,
+        f"end_to_end_recipe_train_every_{cli.datamodule.train_every}": e2e,
         "paper_scale_projection": {"episodes": 3000, "episode_steps": length, "minutes": projected_min},
     }, indent=2))
 

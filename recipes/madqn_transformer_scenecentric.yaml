@@ -37,5 +37,5 @@ data:
   epsilon_start: 0.99
   epsilon_end: 0.001
   epsilon_decay_steps: 40000
-  train_every: 1
+  train_every: 2  # one update every 2 env steps (the paper leaves it open; see README)
   seed: 0

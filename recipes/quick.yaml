@@ -4,7 +4,7 @@
 # Swap an encoder by changing its class_path (and giving its full init_args).
 seed_everything: 0
 trainer:
-  max_epochs: 150  # one epoch = one training episode
+  max_epochs: 300  # one epoch = one training episode
   logger:
     class_path: lightning.pytorch.loggers.WandbLogger
     init_args: {project: gitsr, save_dir: runs, offline: true, name: quick}
@@ -46,5 +46,5 @@ data:
   epsilon_start: 0.99
   epsilon_end: 0.001
   epsilon_decay_steps: 6000
-  train_every: 1
+  train_every: 2  # one update every 2 env steps (the paper leaves it open; see README)
   seed: 0

@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+
+from gitsr.rl import ReplayBuffer, ReplayDataModule
+from gitsr.rl.data import TRAIN_SEED_OFFSET
+
+
+def test_epsilon_falls_linearly_then_stays():
+    dm = ReplayDataModule(epsilon_start=0.99, epsilon_end=0.001, epsilon_decay_steps=40_000)
+    for steps, want in ((0, 0.99), (20_000, (0.99 + 0.001) / 2), (40_000, 0.001), (90_000, 0.001)):
+        dm.env_steps = steps
+        assert dm.epsilon == pytest.approx(want)
+
+
+def test_state_dict_round_trip_continues_the_streams():
+    a = ReplayDataModule(seed=3)
+    a.env_steps, a.episodes = 1234, 17
+    a.rng.random(5), a.next_episode_seed()
+    b = ReplayDataModule(seed=99)
+    b.load_state_dict(a.state_dict())
+    assert (b.env_steps, b.episodes, b.epsilon) == (1234, 17, a.epsilon)
+    assert b.next_episode_seed() == a.next_episode_seed()
+    np.testing.assert_array_equal(b.rng.random(4), a.rng.random(4))
+
+
+def test_training_seeds_stay_above_evaluation_seeds():
+    dm = ReplayDataModule(seed=0)
+    seeds = [dm.next_episode_seed() for _ in range(1000)]
+    assert min(seeds) >= TRAIN_SEED_OFFSET and max(seeds) < 2 * TRAIN_SEED_OFFSET
+
+
+def test_warm_up_fills_the_buffer_with_random_steps_without_moving_the_schedule(make_env):
+    dm = ReplayDataModule(warmup_steps=150, seed=0)
+    dm.env = make_env()
+    dm.buffer = ReplayBuffer(1000, dm.env.observation_space, ["agent_mask"], n_agents=4, seed=0)
+    dm.warm_up()
+    assert len(dm.buffer) == 150 and dm.env_steps == 0
+    actions = dm.buffer.action[:150]
+    assert actions.min() == 0 and actions.max() == 8
+    dm.warm_up()  # already warm: nothing more
+    assert len(dm.buffer) == 150
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"batch_size": 0}, "batch_size"), ({"train_every": 0}, "train_every"), ({"warmup_steps": -1}, "warmup"),
+    ({"epsilon_start": 0.1, "epsilon_end": 0.5}, "epsilon"),
+])
+def test_bad_arguments_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ReplayDataModule(**kwargs)
