@@ -1,4 +1,9 @@
+import os
+
 import pytest
+
+# W&B stays off in the tests; the one test of offline runs turns it back on in its own subprocess
+os.environ["WANDB_MODE"] = "disabled"
 
 
 @pytest.fixture

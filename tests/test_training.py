@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -14,10 +15,9 @@ SMALL = ["--data.warmup_steps=64", "--data.buffer_size=4000", "--data.epsilon_de
          "--trainer.enable_progress_bar=false", "--trainer.log_every_n_steps=1"]
 
 
-def gitsr(*args, cwd=None):
-    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", *args], capture_output=True, text=True, timeout=600,
-                          cwd=cwd)
-    return proc
+def gitsr(*args, cwd=None, env=None):
+    return subprocess.run([sys.executable, "-m", "gitsr.cli", *args], capture_output=True, text=True, timeout=600,
+                          cwd=cwd, env=env)
 
 
 def fit(out: Path, *extra, episodes=2):
@@ -88,8 +88,9 @@ def test_resume_continues_the_step_count_and_epsilon(first_run, tmp_path):
 
 
 def test_wandb_offline_runs_share_a_folder(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "WANDB_MODE"}  # the recipe's own offline logger
     for _ in range(2):
-        proc = gitsr("fit", "--config", RECIPE, "--trainer.max_epochs=1", *SMALL, cwd=tmp_path)
+        proc = gitsr("fit", "--config", RECIPE, "--trainer.max_epochs=1", *SMALL, cwd=tmp_path, env=env)
         assert proc.returncode == 0, proc.stderr[-3000:]
     runs = sorted((tmp_path / "runs" / "wandb").glob("offline-run-*"))
     assert len(runs) == 2 and all(list(r.glob("run-*.wandb")) for r in runs)

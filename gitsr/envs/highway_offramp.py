@@ -121,7 +121,7 @@ class HighwayOffRampEnv(gym.Env):
     road (each exited, collided or left by the road's end; CAVs missing from a hand-made
     scenario are ``ABSENT`` and not counted). *Truncated* after
     ``max_episode_steps`` steps (default 200 steps = 100 s). At the end ``info["metrics"]``
-    holds ``success_rate`` (CAVs that left by their own ramp / ``n_cavs``), ``collisions``
+    holds ``success_rate`` (CAVs that left by their own ramp / CAVs in the episode), ``collisions``
     (collisions involving a CAV), ``mean_speed`` (m/s over all CAV steps) and
     ``return``. ``info["cav_status"]`` gives each CAV's :class:`CavStatus` every step.
 

@@ -244,7 +244,10 @@ def write_vtypes(path: str | os.PathLike, v_max: float, cav_exits: int) -> None:
         f'color={quoteattr(colours[k % len(colours)])}/>'
         for k in range(cav_exits)
     ]
-    Path(path).write_text("<additional>\n  " + "\n  ".join(rows) + "\n</additional>\n")
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    tmp.write_text("<additional>\n  " + "\n  ".join(rows) + "\n</additional>\n")
+    os.replace(tmp, path)  # atomic: another process never reads half a file
 
 
 def cached_network(cache_root: str | os.PathLike, **params) -> RoadNetwork:
