@@ -1,4 +1,4 @@
-"""The ``gitsr`` command: ``gitsr fit|validate ...`` (LightningCLI) and ``gitsr evaluate``."""
+"""The ``gitsr`` command: ``gitsr fit|validate ...`` (LightningCLI), ``gitsr evaluate`` and ``gitsr render``."""
 
 from __future__ import annotations
 
@@ -73,12 +73,9 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
 
 
 def _evaluate(args: argparse.Namespace) -> None:
-    from gitsr.evaluation import evaluate_checkpoint, evaluate_reference
+    from gitsr.evaluation import evaluate
 
-    if args.checkpoint:
-        result = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed)
-    else:
-        result = evaluate_reference(args.policy, args.episodes, args.seed)
+    result = evaluate(args.policy, args.checkpoint, args.episodes, args.seed)
     if not args.per_episode:
         result.pop("per_episode")
     text = json.dumps(result, indent=2)
@@ -87,6 +84,19 @@ def _evaluate(args: argparse.Namespace) -> None:
         with open(args.output, "w") as f:
             f.write(text + "\n")
     print(text)
+
+
+def _render(args: argparse.Namespace) -> None:
+    from gitsr.evaluation import render_episode
+
+    print(json.dumps(render_episode(args.output, args.policy, args.checkpoint, args.seed), indent=2))
+
+
+def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
+    who = parser.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", choices=["random", "sumo"],
+                     help="reference policy: uniform random actions, or SUMO's own models driving the CAVs")
+    who.add_argument("--checkpoint", help="a checkpoint of 'gitsr fit': its greedy policy, on its env")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -99,15 +109,17 @@ def main(argv: list[str] | None = None) -> None:
         prog="gitsr", description=f"{__doc__} Run 'gitsr fit --help' for training.")
     commands = parser.add_subparsers(dest="command", required=True)
     ev = commands.add_parser("evaluate", help="evaluate a policy on the off-ramp scenario; prints JSON")
-    who = ev.add_mutually_exclusive_group(required=True)
-    who.add_argument("--policy", choices=["random", "sumo"],
-                     help="reference policy: uniform random actions, or SUMO's own models driving the CAVs")
-    who.add_argument("--checkpoint", help="a checkpoint of 'gitsr fit': its greedy policy, on its env")
+    _add_policy_arguments(ev)
     ev.add_argument("--episodes", type=int, default=10)
     ev.add_argument("--seed", type=int, default=0, help="episode k runs on seed + k")
     ev.add_argument("--per-episode", action="store_true", help="also list every episode's metrics")
     ev.add_argument("--output", help="also write the JSON to this file")
     ev.set_defaults(func=_evaluate)
+    rd = commands.add_parser("render", help="write a top-down GIF of one episode; prints its metrics as JSON")
+    _add_policy_arguments(rd)
+    rd.add_argument("--seed", type=int, default=0)
+    rd.add_argument("--output", default="runs/episode.gif", help="the .gif to write (default runs/episode.gif)")
+    rd.set_defaults(func=_render)
     args = parser.parse_args(argv)
     try:
         args.func(args)

@@ -6,8 +6,8 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "run_episodes", "summarize", "evaluate_reference",
-           "evaluate_checkpoint", "METRICS"]
+__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "run_episodes", "summarize", "resolve_policy", "evaluate",
+           "render_episode", "METRICS"]
 
 METRICS = ("success_rate", "collisions", "mean_speed", "return")
 
@@ -71,59 +71,98 @@ def summarize(per_episode: list[dict[str, float]]) -> dict[str, dict[str, float]
     return out
 
 
-def evaluate_reference(policy: str, episodes: int, seed: int, env_kwargs: dict[str, Any] | None = None) -> dict:
-    """Evaluate a reference policy: ``"random"`` or ``"sumo"`` (SUMO drives the CAVs to their exits).
+def resolve_policy(policy: str | None = None, checkpoint: str | None = None):
+    """``(name, env_id, env_kwargs, make_policy)`` of a reference policy or a checkpoint.
 
-    Episode ``k`` runs on seed ``seed + k``; the random policy draws from its own generator seeded
-    with ``seed``, so the same arguments give the same figures.
+    ``make_policy(n_cavs, seed)`` builds the policy once the env exists. A checkpoint brings
+    the env it was trained on (its datamodule's ``env_id`` and ``env_kwargs``).
     """
-    from gitsr.envs import HighwayOffRampEnv
-
-    if episodes < 1:
-        raise ValueError(f"episodes must be at least 1, got {episodes}")
-    env_kwargs = dict(env_kwargs or {})
-    if policy == "sumo":
-        env_kwargs["cav_control"] = "sumo"
-    elif policy != "random":
-        raise ValueError(f"unknown reference policy {policy!r}; choose 'random' or 'sumo'")
-    env = HighwayOffRampEnv(**env_kwargs)
-    try:
-        act = RandomPolicy(env.n_cavs, seed) if policy == "random" else KeepPolicy(env.n_cavs)
-        per_episode = run_episodes(env, act, range(seed, seed + episodes))
-    finally:
-        env.close()
-    return {"policy": policy, "episodes": episodes, "seed": seed, "metrics": summarize(per_episode),
-            "per_episode": per_episode}
-
-
-def evaluate_checkpoint(path: str, episodes: int, seed: int) -> dict:
-    """Evaluate the greedy policy of a ``gitsr fit`` checkpoint on the env it was trained on.
-
-    Seeds ``seed .. seed + episodes - 1`` must stay below ``2**30``: training episodes are
-    seeded from ``[2**30, 2**31)``, so evaluation never replays a training episode.
-    """
-    from pathlib import Path
-
-    import gymnasium as gym
-    import torch
-
     import gitsr
-    from gitsr.rl import MADQN
+
+    if (policy is None) == (checkpoint is None):
+        raise ValueError("give either a reference policy or a checkpoint")
+    if checkpoint is not None:
+        from pathlib import Path
+
+        import torch
+
+        from gitsr.rl import MADQN
+
+        if not Path(checkpoint).is_file():
+            raise FileNotFoundError(f"no checkpoint at {checkpoint}")
+        data = torch.load(checkpoint, map_location="cpu", weights_only=False).get("datamodule_hyper_parameters") or {}
+        module = MADQN.load_from_checkpoint(checkpoint, map_location="cpu")
+        return (f"checkpoint:{checkpoint}", data.get("env_id", gitsr.ENV_ID), dict(data.get("env_kwargs") or {}),
+                lambda n_cavs, seed: GreedyPolicy(module))
+    if policy == "random":
+        return "random", gitsr.ENV_ID, {}, lambda n_cavs, seed: RandomPolicy(n_cavs, seed)
+    if policy == "sumo":
+        return "sumo", gitsr.ENV_ID, {"cav_control": "sumo"}, lambda n_cavs, seed: KeepPolicy(n_cavs)
+    raise ValueError(f"unknown reference policy {policy!r}; choose 'random' or 'sumo'")
+
+
+def _check_seeds(seed: int, episodes: int) -> None:
     from gitsr.rl.data import TRAIN_SEED_OFFSET
 
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
-    if not 0 <= seed or seed + episodes > TRAIN_SEED_OFFSET:
-        raise ValueError(f"evaluation seeds must lie in [0, 2**30): training episodes use [2**30, 2**31)")
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    checkpoint = torch.load(path, map_location="cpu", weights_only=False)
-    data = checkpoint.get("datamodule_hyper_parameters") or {}
-    module = MADQN.load_from_checkpoint(path, map_location="cpu")
-    env = gym.make(data.get("env_id", gitsr.ENV_ID), **(data.get("env_kwargs") or {}))
+    if seed < 0 or seed + episodes > TRAIN_SEED_OFFSET:
+        raise ValueError("evaluation seeds must lie in [0, 2**30): training episodes use [2**30, 2**31)")
+
+
+def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes: int = 10, seed: int = 0) -> dict:
+    """The four metrics of a reference policy (``"random"``, ``"sumo"``) or a checkpoint's greedy policy.
+
+    Episode ``k`` runs on seed ``seed + k``, which must stay below ``2**30``: training episodes
+    are seeded from ``[2**30, 2**31)``, so evaluation never replays one. The random policy draws
+    from its own generator seeded with ``seed``: the same arguments give the same figures.
+    """
+    import gymnasium as gym
+
+    _check_seeds(seed, episodes)
+    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint)
+    env = gym.make(env_id, **env_kwargs)
     try:
-        per_episode = run_episodes(env, GreedyPolicy(module), range(seed, seed + episodes))
+        act = make_policy(env.action_space.shape[0], seed)
+        per_episode = run_episodes(env, act, range(seed, seed + episodes))
     finally:
         env.close()
-    return {"policy": f"checkpoint:{path}", "episodes": episodes, "seed": seed, "metrics": summarize(per_episode),
+    return {"policy": name, "episodes": episodes, "seed": seed, "metrics": summarize(per_episode),
             "per_episode": per_episode}
+
+
+def render_episode(output: str, policy: str | None = None, checkpoint: str | None = None, seed: int = 0) -> dict:
+    """Play one episode on seed ``seed`` and write its top-down view as an animated GIF.
+
+    The GIF has one frame for the start and one per step, at the simulation's pace.
+    Returns the episode's metrics with ``steps`` and ``frames``.
+    """
+    from pathlib import Path
+
+    import gymnasium as gym
+    from PIL import Image
+
+    if Path(output).suffix.lower() != ".gif":
+        raise ValueError(f"render writes animated GIFs: give an output path ending in .gif, not {output!r}")
+    _check_seeds(seed, 1)
+    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint)
+    env = gym.make(env_id, **env_kwargs, render_mode="rgb_array")
+    try:
+        act = make_policy(env.action_space.shape[0], seed)
+        obs, _ = env.reset(seed=seed)
+        frames = [env.render()]
+        steps = 0
+        while True:
+            obs, _, terminated, truncated, info = env.step(act(obs))
+            frames.append(env.render())
+            steps += 1
+            if terminated or truncated:
+                break
+        fps = env.metadata.get("render_fps", 2)
+    finally:
+        env.close()
+    Path(output).parent.mkdir(parents=True, exist_ok=True)
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(output, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0)
+    return {"policy": name, "seed": seed, "output": str(output), "steps": steps, "frames": len(frames),
+            "metrics": info["metrics"]}

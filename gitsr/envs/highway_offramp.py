@@ -157,10 +157,11 @@ class HighwayOffRampEnv(gym.Env):
         network_cache: folder for built road networks (default
             ``$XDG_CACHE_HOME/gitsr/networks`` or ``~/.cache/gitsr/networks``).
         sumo_args: extra command-line options for SUMO (e.g. output files).
-        render_mode: only ``None`` for now.
+        render_mode: ``None`` (default) or ``"rgb_array"``: :meth:`render` returns a top-down
+            frame of the road (HDVs green, CAVs coloured by their exit, collisions marked).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
     def __init__(
         self,
@@ -203,7 +204,7 @@ class HighwayOffRampEnv(gym.Env):
                              f"got {list(cav_exits)}")
         if cav_control not in ("agent", "sumo"):
             raise ValueError(f"cav_control must be 'agent' or 'sumo', got {cav_control!r}")
-        if render_mode is not None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not supported; supported: {self.metadata['render_modes']}")
         for name, value in (("step_length", step_length), ("v_max", v_max), ("accel", accel), ("decel", decel),
                             ("intention_length", intention_length), ("max_episode_steps", max_episode_steps)):
@@ -237,6 +238,8 @@ class HighwayOffRampEnv(gym.Env):
                                       n_cavs=self.n_cavs, n_exits=len(exits),
                                       perception_range=float(perception_range), grid_cells=int(grid_cells))
         self._observe = ObservationBuilder(self.geometry)
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.step_length}
+        self._renderer = self._make_renderer() if render_mode == "rgb_array" else None
         net = self.network
         self._lane_edge = {lane: int(lane[4:lane.index("_")]) for lane in net.main_lane if lane.startswith("main")}
         self._exit_x = np.array([net.exits[e - 1] for e in cav_exits])
@@ -331,6 +334,8 @@ class HighwayOffRampEnv(gym.Env):
         self._lane_id = [""] * self.n_vehicles
         self._state = VehicleState.empty(self.n_vehicles)
         self._state.vtype[:] = self._vtype
+        self._y = np.zeros(self.n_vehicles)  # lateral position, for rendering only
+        self._crashes: list[tuple[float, float]] = []
         self._t = 0
         self._return = 0.0
         self._collisions = 0
@@ -385,6 +390,31 @@ class HighwayOffRampEnv(gym.Env):
             "mean_speed": self._speed_sum / self._cav_steps if self._cav_steps else 0.0,
             "return": float(self._return),
         }
+
+    def render(self):
+        """A top-down RGB frame ``(height, width, 3)`` of the current step (``render_mode="rgb_array"``)."""
+        if self._renderer is None:
+            gym.logger.warn("render() needs render_mode='rgb_array'")
+            return None
+        from gitsr.envs.rendering import VEHICLE_COLOURS
+
+        state = self._state
+        vehicles = [(state.x[k], self._y[k], state.length[k],
+                     VEHICLE_COLOURS["hdv"] if k >= self.n_cavs else VEHICLE_COLOURS[self.cav_exits[k]])
+                    for k in np.flatnonzero(state.present)]
+        exited = int(np.sum(self._status == CavStatus.EXITED))
+        text = (f"t = {libsumo.simulation.getTime():5.1f} s   exited by their ramp: {exited}   "
+                f"collisions: {self._collisions}   return: {self._return:.1f}")
+        return self._renderer.frame(vehicles, self._crashes, text)
+
+    def _make_renderer(self):
+        import sumolib
+
+        from gitsr.envs.rendering import TopDownRenderer
+
+        net = sumolib.net.readNet(str(self.network.net_file), withInternal=True)
+        shapes = tuple(tuple(lane.getShape()) for edge in net.getEdges(withInternal=True) for lane in edge.getLanes())
+        return TopDownRenderer(lane_shapes=shapes)
 
     def close(self) -> None:
         global _owner, _sumo_running
@@ -512,6 +542,8 @@ class HighwayOffRampEnv(gym.Env):
             if hit:
                 n_collisions += 1
                 status[hit] = CavStatus.COLLIDED
+                both = [slot[v] for v in (col.collider, col.victim) if v in slot]
+                self._crashes.append((float(self._state.x[both].mean()), float(self._y[both].mean())))
         self._collisions += n_collisions
         for vid in libsumo.simulation.getArrivedIDList():
             k = slot[vid]
@@ -528,7 +560,7 @@ class HighwayOffRampEnv(gym.Env):
 
         net = self.network
         main_lane, ramp_lane, lane_ids = net.main_lane, net.ramp_lane, self._lane_id
-        slots, xs, vs, lanes = [], [], [], []
+        slots, xs, ys, vs, lanes = [], [], [], [], []
         for vid, res in libsumo.vehicle.getAllSubscriptionResults().items():
             k = slot[vid]
             lane_id = res[tc.VAR_LANE_ID]
@@ -542,6 +574,7 @@ class HighwayOffRampEnv(gym.Env):
                 raise RuntimeError(f"{vid} is on lane {lane_id!r}, neither the main road nor its own ramp")
             slots.append(k)
             xs.append(res[tc.VAR_POSITION][0])
+            ys.append(res[tc.VAR_POSITION][1])
             vs.append(res[tc.VAR_SPEED])
             lanes.append(lane)
             lane_ids[k] = lane_id
@@ -549,6 +582,7 @@ class HighwayOffRampEnv(gym.Env):
         state.present[:] = False
         state.present[slots] = True
         state.x[slots] = xs
+        self._y[slots] = ys
         state.v[slots] = np.minimum(vs, net.v_max)
         state.lane[slots] = lanes
         return n_collisions

@@ -1,0 +1,59 @@
+"""Top-down frames (render_mode="rgb_array") and the GIF of `gitsr render`."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from gitsr.envs import Departure
+from gitsr.envs.rendering import VEHICLE_COLOURS
+
+
+def colour_count(frame, colour):
+    return int(np.all(frame == np.array(colour, np.uint8), axis=-1).sum())
+
+
+def test_frame_shows_vehicles_in_their_colours_where_they_are(make_env):
+    env = make_env(n_cavs=2, n_hdvs=1, cav_exits=(1, 2), render_mode="rgb_array")
+    env.reset(seed=0, options={"departures": [Departure("cav", 0, lane=0, x=100.0), Departure("cav", 1, lane=2, x=300.0),
+                                              Departure("hdv", 0, lane=1, x=50.0)]})
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    r = env._renderer
+    for x, y, colour in ((100.0, env._y[0], VEHICLE_COLOURS[1]), (300.0, env._y[1], VEHICLE_COLOURS[2]),
+                         (50.0, env._y[2], VEHICLE_COLOURS["hdv"])):
+        px, py = r._px(x - 2.5, y)  # the middle of the car
+        assert tuple(frame[int(py), int(px)]) == colour
+    assert colour_count(frame, VEHICLE_COLOURS[1]) > 20 and colour_count(frame, VEHICLE_COLOURS[2]) > 20
+
+
+def test_collisions_are_marked(make_env):
+    env = make_env(n_cavs=2, n_hdvs=0, cav_exits=(1, 2), render_mode="rgb_array")
+    env.reset(seed=0, options={"departures": [Departure("cav", 0, lane=0, x=50.0), Departure("cav", 1, lane=1, x=50.0)]})
+    assert colour_count(env.render(), (220, 30, 30)) == 0
+    env.step([1, 4])  # CAV 0 changes left into CAV 1
+    assert colour_count(env.render(), (220, 30, 30)) > 10
+
+
+def test_render_without_mode_returns_none(make_env):
+    env = make_env()
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="rgb_array"):
+        assert env.render() is None
+
+
+def test_gitsr_render_writes_one_frame_per_step(tmp_path):
+    out = tmp_path / "ep.gif"
+    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "render", "--policy", "random", "--seed", "2",
+                           "--output", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    with Image.open(out) as gif:
+        assert gif.n_frames == result["frames"] == result["steps"] + 1 > 1
+    assert out.stat().st_size > 1000
+    bad = subprocess.run([sys.executable, "-m", "gitsr.cli", "render", "--policy", "random", "--output",
+                          str(tmp_path / "ep.mp4")], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and ".gif" in bad.stderr
