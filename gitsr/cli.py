@@ -1,4 +1,4 @@
-"""The ``gitsr`` command: ``gitsr fit|validate ...`` (LightningCLI), ``gitsr evaluate`` and ``gitsr render``."""
+"""The ``gitsr`` command: ``gitsr fit|validate ...`` (LightningCLI), ``evaluate``, ``render``, ``experiment``, ``report``."""
 
 from __future__ import annotations
 
@@ -92,6 +92,26 @@ def _render(args: argparse.Namespace) -> None:
     print(json.dumps(render_episode(args.output, args.policy, args.checkpoint, args.seed), indent=2))
 
 
+def _experiment(args: argparse.Namespace) -> None:
+    from gitsr.experiments import ExperimentConfig, run_experiment
+
+    cfg = ExperimentConfig.from_yaml(args.config)
+    if args.address:
+        cfg.address = args.address
+    summary = run_experiment(cfg)
+    print(json.dumps(summary, indent=2))
+    if any(t["status"] == "failed" for t in summary["trials"].values()):
+        raise SystemExit(1)
+
+
+def _report(args: argparse.Namespace) -> None:
+    from gitsr.experiments.report import write_report
+
+    result = write_report(args.folder, args.output, window=args.window)
+    print(result.pop("table"))
+    print(json.dumps(result, indent=2))
+
+
 def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", choices=["random", "sumo"],
@@ -120,6 +140,15 @@ def main(argv: list[str] | None = None) -> None:
     rd.add_argument("--seed", type=int, default=0)
     rd.add_argument("--output", default="runs/episode.gif", help="the .gif to write (default runs/episode.gif)")
     rd.set_defaults(func=_render)
+    ex = commands.add_parser("experiment", help="train a grid of recipes x seeds on Ray, then evaluate it")
+    ex.add_argument("--config", required=True, help="an experiments/<name>.yaml")
+    ex.add_argument("--address", help="a running Ray cluster to spread the trials over (default: a local Ray)")
+    ex.set_defaults(func=_experiment)
+    rp = commands.add_parser("report", help="results table and figures of an experiment folder")
+    rp.add_argument("folder", help="the experiment folder (runs/experiments/<name>)")
+    rp.add_argument("--output", help="where to write (default <folder>/report)")
+    rp.add_argument("--window", type=int, default=25, help="moving-average window of the curves, in episodes")
+    rp.set_defaults(func=_report)
     args = parser.parse_args(argv)
     try:
         args.func(args)

@@ -1,0 +1,198 @@
+"""An experiment: a grid of recipes x seeds trained on Ray, then evaluated with the reference policies.
+
+Each trial is one ``gitsr fit`` in its own process (libsumo: one simulation per process),
+scheduled as a Ray task with ``cpus_per_trial`` CPUs: a local Ray runs as many trials at once as
+the cores allow; given the ``address`` of a running Ray cluster, the same grid spreads over it
+(each node needs this package installed). A trial that fails is retried ``max_retries`` times,
+then reported; the others go on. A trial that finished (``done.json``) is skipped on re-run.
+
+Layout of ``<root>/<name>/``::
+
+    experiment.yaml                 the config as run
+    summary.json                    every trial's status
+    trials/<recipe>-seed<k>/        trial.yaml, fit.log, checkpoints/, csv/ (metrics.csv),
+                                    wandb/ (its own offline W&B run), eval.json, done.json
+    reference/<policy>.json         the random and SUMO-native policies on the same seeds
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = ["ExperimentConfig", "Trial", "run_experiment", "RECIPES_DIR"]
+
+RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
+
+
+@dataclass
+class ExperimentConfig:
+    """What an ``experiments/<name>.yaml`` holds.
+
+    Args:
+        name: the experiment folder under ``root``.
+        recipes: recipe names in ``recipes/`` (``gitsr``) or paths to recipe files.
+        seeds: a trial per recipe and seed (``seed_everything`` and ``data.seed``).
+        overrides: LightningCLI arguments for every trial, e.g. ``{"trainer.max_epochs": 300}``.
+        eval_episodes: greedy evaluation episodes per trained policy and per reference policy.
+        eval_seed: first evaluation seed (held out: training seeds are >= 2**30).
+        references: reference policies to evaluate (``random``, ``sumo``).
+        root: where experiment folders go (default ``runs/experiments``).
+        address: a running Ray cluster's address; ``None`` starts a local Ray.
+        cpus_per_trial: CPUs (and torch threads) per trial.
+        max_retries: retries of a failed trial.
+    """
+
+    name: str
+    recipes: list[str]
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    overrides: dict[str, Any] = field(default_factory=dict)
+    eval_episodes: int = 20
+    eval_seed: int = 0
+    references: list[str] = field(default_factory=lambda: ["random", "sumo"])
+    root: str = "runs/experiments"
+    address: str | None = None
+    cpus_per_trial: int = 1
+    max_retries: int = 1
+
+    @classmethod
+    def from_yaml(cls, path: str | os.PathLike) -> "ExperimentConfig":
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{path}: unknown keys {unknown}; known: {sorted(known)}")
+        missing = [k for k in ("name", "recipes") if k not in data]
+        if missing:
+            raise ValueError(f"{path}: missing {missing}")
+        cfg = cls(**data)
+        if not cfg.recipes or not cfg.seeds:
+            raise ValueError(f"{path}: recipes and seeds must not be empty")
+        bad = [r for r in cfg.references if r not in ("random", "sumo")]
+        if bad:
+            raise ValueError(f"{path}: unknown reference policies {bad}; known: ['random', 'sumo']")
+        for recipe in cfg.recipes:
+            cfg.recipe_path(recipe)  # fails early, naming the recipe
+        return cfg
+
+    def recipe_path(self, recipe: str) -> Path:
+        path = Path(recipe) if recipe.endswith((".yaml", ".yml")) else RECIPES_DIR / f"{recipe}.yaml"
+        if not path.is_file():
+            raise ValueError(f"no recipe {recipe!r} (looked for {path})")
+        return path.resolve()
+
+    @property
+    def folder(self) -> Path:
+        return Path(self.root) / self.name
+
+
+@dataclass(frozen=True)
+class Trial:
+    recipe: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{Path(self.recipe).stem}-seed{self.seed}"
+
+
+def _trial_config(folder: Path, trial: Trial) -> dict:
+    """Per-trial trainer settings: its own W&B offline run, a CSV metrics file, checkpoints."""
+    return {"trainer": {
+        "default_root_dir": str(folder),
+        "enable_progress_bar": False,
+        "logger": [
+            {"class_path": "lightning.pytorch.loggers.WandbLogger",
+             "init_args": {"project": "gitsr", "save_dir": str(folder), "offline": True, "name": trial.name}},
+            {"class_path": "lightning.pytorch.loggers.CSVLogger",
+             "init_args": {"save_dir": str(folder), "name": "csv", "version": 0}},
+        ],
+        "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
+                       "init_args": {"dirpath": str(folder / "checkpoints"), "save_last": True}}],
+    }}
+
+
+def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
+    """Train and evaluate one trial in subprocesses; raise on failure (Ray retries)."""
+    folder = (cfg.folder / "trials" / trial.name).resolve()
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "trial.yaml").write_text(yaml.safe_dump(_trial_config(folder, trial)))
+    args = [sys.executable, "-m", "gitsr.cli", "fit", "--config", str(cfg.recipe_path(trial.recipe)),
+            "--config", str(folder / "trial.yaml"), f"--seed_everything={trial.seed}", f"--data.seed={trial.seed}"]
+    args += [f"--{k}={v}" for k, v in cfg.overrides.items()]
+    env = {**os.environ, "OMP_NUM_THREADS": str(cfg.cpus_per_trial)}
+    start = time.time()
+    with open(folder / "fit.log", "w") as log:
+        # cwd is the trials/ folder: python -m puts the cwd on sys.path, and a trial folder holds a
+        # "gitsr/" run folder (W&B project) that would shadow the package on a retry
+        proc = subprocess.run(args, stdout=log, stderr=subprocess.STDOUT, cwd=folder.parent, env=env)
+    if proc.returncode != 0:
+        tail = (folder / "fit.log").read_text()[-2000:]
+        raise RuntimeError(f"trial {trial.name}: gitsr fit exited with {proc.returncode}:\n{tail}")
+    ev = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", "--checkpoint",
+                         str(folder / "checkpoints" / "last.ckpt"), "--episodes", str(cfg.eval_episodes),
+                         "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(folder / "eval.json")],
+                        capture_output=True, text=True, env=env, cwd=folder.parent)
+    if ev.returncode != 0:
+        raise RuntimeError(f"trial {trial.name}: evaluation failed:\n{ev.stderr[-2000:]}")
+    done = {"trial": trial.name, "recipe": trial.recipe, "seed": trial.seed, "seconds": time.time() - start}
+    (folder / "done.json").write_text(json.dumps(done))
+    return done
+
+
+def run_reference(cfg: ExperimentConfig, policy: str) -> dict:
+    out = (cfg.folder / "reference" / f"{policy}.json").resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", "--policy", policy, "--episodes",
+                           str(cfg.eval_episodes), "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(out)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"reference {policy}: evaluation failed:\n{proc.stderr[-2000:]}")
+    return {"reference": policy}
+
+
+def run_experiment(cfg: ExperimentConfig) -> dict:
+    """Run every unfinished trial and reference on Ray; write and return ``summary.json``."""
+    import ray
+
+    cfg.folder.mkdir(parents=True, exist_ok=True)
+    (cfg.folder / "experiment.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
+    trials = [Trial(str(r), int(s)) for r in cfg.recipes for s in cfg.seeds]
+    status: dict[str, dict] = {}
+    todo = []
+    for t in trials:
+        if (cfg.folder / "trials" / t.name / "done.json").is_file():
+            status[t.name] = {"status": "skipped (finished before)"}
+        else:
+            todo.append(t)
+    refs = [p for p in cfg.references if not (cfg.folder / "reference" / f"{p}.json").is_file()]
+    if todo or refs:
+        if cfg.address:
+            ray.init(address=cfg.address, log_to_driver=False)
+        elif not ray.is_initialized():
+            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+        options = {"num_cpus": cfg.cpus_per_trial, "max_retries": cfg.max_retries, "retry_exceptions": True}
+        trial_task = ray.remote(run_trial).options(**options)
+        ref_task = ray.remote(run_reference).options(**options)
+        pending = {trial_task.remote(cfg, t): t.name for t in todo}
+        pending.update({ref_task.remote(cfg, p): f"reference/{p}" for p in refs})
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            name = pending.pop(ready[0])
+            try:
+                ray.get(ready[0])
+                status[name] = {"status": "finished"}
+            except Exception as exc:  # reported; the other trials go on
+                status[name] = {"status": "failed", "error": str(exc)[-2000:]}
+            print(f"[gitsr experiment] {name}: {status[name]['status']}", flush=True)
+    summary = {"experiment": cfg.name, "folder": str(cfg.folder), "trials": status}
+    (cfg.folder / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

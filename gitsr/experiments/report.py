@@ -1,0 +1,178 @@
+"""The report of an experiment folder: results table (Markdown, CSV) and the paper's figures (PNG)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+__all__ = ["write_report", "load_trials", "ABLATION_PAIRS"]
+
+METRICS = ("success_rate", "collisions", "mean_speed", "return")
+LABELS = {"success_rate": "success rate", "collisions": "collisions / episode", "mean_speed": "mean CAV speed (m/s)",
+          "return": "return"}
+# agent-centric recipe -> its scene-centric twin (Fig. 8)
+ABLATION_PAIRS = {"gitsr": "gitsr_scenecentric", "madqn_scene": "madqn_scene_scenecentric",
+                  "madqn_transformer": "madqn_transformer_scenecentric"}
+
+
+def load_trials(folder: Path) -> dict[str, list[dict]]:
+    """method -> per seed ``{"seed", "eval": metrics means, "curve": {metric: per-episode array}}``."""
+    methods: dict[str, list[dict]] = {}
+    for done in sorted((folder / "trials").glob("*/done.json")):
+        trial = done.parent
+        info = json.loads(done.read_text())
+        ev = json.loads((trial / "eval.json").read_text())
+        rows = [r for r in csv.DictReader(open(trial / "csv" / "version_0" / "metrics.csv"))
+                if r.get("episode/return")]
+        curve = {m: np.array([float(r[f"episode/{m}"]) for r in rows]) for m in METRICS}
+        methods.setdefault(Path(info["recipe"]).stem, []).append(
+            {"seed": info["seed"], "eval": {m: ev["metrics"][m]["mean"] for m in METRICS}, "curve": curve})
+    return methods
+
+
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    if len(y) == 0 or window <= 1:
+        return y
+    window = min(window, len(y))
+    kernel = np.ones(window) / window
+    # a trailing moving average that is defined from the first episode on
+    return np.convolve(np.pad(y, (window - 1, 0), mode="edge"), kernel, mode="valid")
+
+
+def _band(ax, runs: list[np.ndarray], label: str, window: int) -> None:
+    n = min(len(r) for r in runs)
+    ys = np.stack([_smooth(r[:n], window) for r in runs])
+    mean, std = ys.mean(0), ys.std(0)
+    x = np.arange(1, n + 1)
+    (line,) = ax.plot(x, mean, label=f"{label} ({len(runs)} seeds)")
+    ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+
+
+def _curves_figure(methods, metrics, path: Path, window: int, title: str) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5 * len(metrics), 3.6), squeeze=False)
+    for ax, metric in zip(axes[0], metrics):
+        for method, seeds in sorted(methods.items()):
+            _band(ax, [s["curve"][metric] for s in seeds], method, window)
+        ax.set_xlabel("training episode")
+        ax.set_ylabel(LABELS[metric])
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"{title} (mean ± std over seeds, moving average of {window} episodes)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _ablation_figure(methods, path: Path, window: int) -> bool:
+    import matplotlib.pyplot as plt
+
+    pairs = [(a, s) for a, s in ABLATION_PAIRS.items() if a in methods and s in methods]
+    if not pairs:
+        return False
+    metrics = ("return", "success_rate", "collisions")
+    fig, axes = plt.subplots(len(metrics), len(pairs), figsize=(4.5 * len(pairs), 8), squeeze=False)
+    for col, (agent, scene) in enumerate(pairs):
+        for row, metric in enumerate(metrics):
+            ax = axes[row][col]
+            for method, label in ((agent, "agent-centric"), (scene, "scene-centric")):
+                _band(ax, [s["curve"][metric] for s in methods[method]], label, window)
+            ax.set_ylabel(LABELS[metric])
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(agent)
+            if row == len(metrics) - 1:
+                ax.set_xlabel("training episode")
+        axes[0][col].legend(fontsize=7)
+    fig.suptitle(f"agent-centric vs scene-centric (mean ± std over seeds, moving average of {window})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def grid_figure(path: Path, seed: int = 0, step: int = 24) -> None:
+    """Like the paper's Fig. 3: one CAV's agent-centric grid next to the road it came from."""
+    import matplotlib.pyplot as plt
+
+    from gitsr.envs import HighwayOffRampEnv
+
+    env = HighwayOffRampEnv(cav_control="sumo", render_mode="rgb_array")
+    try:
+        obs, _ = env.reset(seed=seed)
+        for _ in range(step):  # drive a while, keeping the last step at which some CAV is on the road
+            nxt, _, terminated, truncated, _ = env.step([4] * env.n_cavs)
+            if terminated or truncated or not nxt["agent_mask"].any():
+                break
+            obs = nxt
+            frame = env.render()
+        cav = int(np.flatnonzero(obs["agent_mask"])[0])
+        x = obs["features"][cav, 0] * env.network.length
+        r = env._renderer
+        lo, hi = r._px(x - env.geometry.perception_range, 0)[0], r._px(x + env.geometry.perception_range, 0)[0]
+    finally:
+        env.close()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(11, 4.2), gridspec_kw={"height_ratios": [1.2, 1]})
+    top.imshow(frame)
+    top.axvspan(lo, hi, color="orange", alpha=0.25)
+    top.set_title(f"the road (seed {seed}, SUMO-driven CAVs); shaded: CAV {cav}'s perception range ±50 m", fontsize=9)
+    top.axis("off")
+    im = bottom.imshow(obs["agent_grid"][cav][::-1], cmap="Greys", vmin=0, vmax=1, aspect="auto",
+                       extent=(-51, 51, -0.5, env.geometry.n_lanes - 0.5))
+    bottom.set_yticks(range(env.geometry.n_lanes), [f"lane {i}" for i in range(env.geometry.n_lanes)])
+    bottom.set_xlabel(f"metres from CAV {cav}'s front bumper (cells of 2 m)")
+    bottom.set_title(f"CAV {cav}'s agent-centric grid: cell = v / v_max of the vehicle covering it (darker = faster)",
+                     fontsize=9)
+    fig.colorbar(im, ax=bottom, fraction=0.02)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fmt(values: list[float]) -> str:
+    return f"{np.mean(values):.3f} ± {np.std(values):.3f}"
+
+
+def write_report(folder: str | Path, out: str | Path | None = None, window: int = 25) -> dict:
+    """Write ``results.md``, ``results.csv`` and the figures into ``out`` (default ``<folder>/report``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    folder = Path(folder)
+    if not (folder / "trials").is_dir():
+        raise FileNotFoundError(f"{folder} is not an experiment folder (no trials/)")
+    out = Path(out) if out else folder / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    methods = load_trials(folder)
+    if not methods:
+        raise ValueError(f"{folder}: no finished trial to report")
+    rows = []
+    for method, seeds in sorted(methods.items()):
+        rows.append([method, str(len(seeds))] + [_fmt([s["eval"][m] for s in seeds]) for m in METRICS])
+    for ref in sorted((folder / "reference").glob("*.json")):
+        r = json.loads(ref.read_text())
+        rows.append([f"{ref.stem} (reference)", "-"] + [
+            f"{r['metrics'][m]['mean']:.3f} ± {r['metrics'][m]['std']:.3f}" for m in METRICS])
+    header = ["method", "seeds"] + [LABELS[m] for m in METRICS]
+    with open(out / "results.csv", "w", newline="") as f:
+        csv.writer(f).writerows([header] + rows)
+    md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+    exp = yaml.safe_load((folder / "experiment.yaml").read_text()) if (folder / "experiment.yaml").is_file() else {}
+    note = (f"\nMethods: mean ± std over seeds of each trained policy's greedy evaluation "
+            f"({exp.get('eval_episodes', '?')} episodes from seed {exp.get('eval_seed', '?')}, held out from training). "
+            "References: mean ± std over the same episodes.\n")
+    (out / "results.md").write_text("\n".join(md) + "\n" + note)
+    figures = ["fig6_training.png", "fig7_speed.png", "fig3_grid.png"]
+    _curves_figure(methods, ("return", "success_rate", "collisions"), out / "fig6_training.png", window,
+                   "training curves")
+    _curves_figure(methods, ("mean_speed",), out / "fig7_speed.png", window, "mean CAV speed")
+    if _ablation_figure(methods, out / "fig8_ablation.png", window):
+        figures.insert(2, "fig8_ablation.png")
+    grid_figure(out / "fig3_grid.png")
+    return {"folder": str(folder), "report": str(out), "methods": sorted(methods), "figures": figures,
+            "table": "\n".join(md)}

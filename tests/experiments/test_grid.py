@@ -1,0 +1,92 @@
+"""A real (tiny) experiment grid on a local Ray, its re-run, a failing trial, and its report."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from gitsr.experiments import ExperimentConfig
+
+RECIPES = Path(__file__).parents[2] / "recipes"
+
+
+def write(path: Path, data: dict) -> Path:
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def gitsr(*args):
+    return subprocess.run([sys.executable, "-m", "gitsr.cli", *args], capture_output=True, text=True, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("exp")
+    broken = tmp / "broken.yaml"
+    broken.write_text((RECIPES / "madqn.yaml").read_text().replace("in_dim: 150", "in_dim: 7"))
+    cfg = write(tmp / "tiny.yaml", {
+        "name": "tiny", "root": str(tmp / "runs"), "recipes": ["madqn", str(broken)], "seeds": [0],
+        "overrides": {"trainer.max_epochs": 2, "data.warmup_steps": 64, "data.buffer_size": 2000},
+        "eval_episodes": 2, "max_retries": 1})
+    first = gitsr("experiment", "--config", str(cfg))
+    second = gitsr("experiment", "--config", str(cfg))
+    return tmp / "runs" / "tiny", first, second
+
+
+def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
+    folder, first, _ = experiment
+    assert first.returncode == 1  # some trial failed
+    summary = json.loads((folder / "summary.json").read_text())
+    # the second run rewrote the summary; the first run's statuses are in its stdout
+    lines = first.stdout.splitlines()  # Ray's own messages come first; the summary is the last JSON
+    start = max(i for i, line in enumerate(lines) if line == "{")
+    statuses = json.loads("\n".join(lines[start:]))["trials"]
+    assert statuses["madqn-seed0"]["status"] == "finished"
+    assert statuses["broken-seed0"]["status"] == "failed" and "in_dim: 150" in statuses["broken-seed0"]["error"]
+    assert statuses["reference/random"]["status"] == statuses["reference/sumo"]["status"] == "finished"
+    trial = folder / "trials" / "madqn-seed0"
+    for name in ("done.json", "eval.json", "checkpoints/last.ckpt", "csv/version_0/metrics.csv", "fit.log"):
+        assert (trial / name).is_file(), name
+    assert summary["experiment"] == "tiny"
+
+
+def test_rerun_skips_finished_trials_and_retries_failed_ones(experiment):
+    folder, _, second = experiment
+    statuses = json.loads((folder / "summary.json").read_text())["trials"]
+    assert statuses["madqn-seed0"]["status"] == "skipped (finished before)"
+    assert statuses["broken-seed0"]["status"] == "failed"  # tried again, still broken
+    assert "reference/random" not in statuses  # its result was kept
+
+
+def test_report_writes_the_table_and_figures(experiment, tmp_path):
+    folder, *_ = experiment
+    proc = gitsr("report", str(folder), "--output", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    table = (tmp_path / "results.md").read_text()
+    assert "| madqn | 1 |" in table and "random (reference)" in table and "sumo (reference)" in table
+    rows = (tmp_path / "results.csv").read_text().splitlines()
+    assert rows[0].startswith("method,seeds,success rate") and len(rows) == 4
+    for fig in ("fig6_training.png", "fig7_speed.png", "fig3_grid.png"):
+        assert (tmp_path / fig).stat().st_size > 5000, fig
+
+
+def test_config_errors_are_named(tmp_path):
+    with pytest.raises(ValueError, match="unknown keys"):
+        ExperimentConfig.from_yaml(write(tmp_path / "a.yaml", {"name": "x", "recipes": ["gitsr"], "seed": [0]}))
+    with pytest.raises(ValueError, match="no recipe 'nope'"):
+        ExperimentConfig.from_yaml(write(tmp_path / "b.yaml", {"name": "x", "recipes": ["nope"]}))
+    with pytest.raises(ValueError, match="reference"):
+        ExperimentConfig.from_yaml(write(tmp_path / "c.yaml", {"name": "x", "recipes": ["gitsr"], "references": ["idm"]}))
+    with pytest.raises(ValueError, match="missing"):
+        ExperimentConfig.from_yaml(write(tmp_path / "d.yaml", {"recipes": ["gitsr"]}))
+
+
+@pytest.mark.parametrize("name", ["smoke", "paper"])
+def test_shipped_experiments_parse(name):
+    cfg = ExperimentConfig.from_yaml(Path(__file__).parents[2] / "experiments" / f"{name}.yaml")
+    assert cfg.references == ["random", "sumo"]
+    if name == "paper":
+        assert cfg.seeds == [0, 1, 2] and not cfg.overrides and len(cfg.recipes) == 7
