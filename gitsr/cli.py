@@ -89,7 +89,12 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _render(args: argparse.Namespace) -> None:
     from gitsr.evaluation import render_episode
 
-    print(json.dumps(render_episode(args.output, args.policy, args.checkpoint, args.seed), indent=2))
+    result = render_episode(args.output, args.policy, args.checkpoint, args.seed)
+    if args.wandb:
+        from gitsr.evaluation import log_video_to_wandb
+
+        result["wandb_run"] = log_video_to_wandb(args.output, args.checkpoint, caption=f"{result['policy']} seed {args.seed}")
+    print(json.dumps(result, indent=2))
 
 
 def _experiment(args: argparse.Namespace) -> None:
@@ -139,6 +144,8 @@ def main(argv: list[str] | None = None) -> None:
     _add_policy_arguments(rd)
     rd.add_argument("--seed", type=int, default=0)
     rd.add_argument("--output", default="runs/episode.gif", help="the .gif to write (default runs/episode.gif)")
+    rd.add_argument("--wandb", action="store_true",
+                    help="also log the video to W&B (offline): into the checkpoint's own run when it has one")
     rd.set_defaults(func=_render)
     ex = commands.add_parser("experiment", help="train a grid of recipes x seeds on Ray, then evaluate it")
     ex.add_argument("--config", required=True, help="an experiments/<name>.yaml")

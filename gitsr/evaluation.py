@@ -7,7 +7,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 __all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "run_episodes", "summarize", "resolve_policy", "evaluate",
-           "render_episode", "METRICS"]
+           "render_episode", "log_video_to_wandb", "METRICS"]
 
 METRICS = ("success_rate", "collisions", "mean_speed", "return")
 
@@ -166,3 +166,28 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
     images[0].save(output, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0)
     return {"policy": name, "seed": seed, "output": str(output), "steps": steps, "frames": len(frames),
             "metrics": info["metrics"]}
+
+
+def log_video_to_wandb(video: str, checkpoint: str | None = None, save_dir: str = "runs", project: str = "gitsr",
+                       caption: str = "") -> str:
+    """Log a rendered episode as media to W&B, offline; returns the run folder to ``wandb sync``.
+
+    A checkpoint of a W&B run (``<save_dir>/<project>/<run id>/checkpoints/*.ckpt``) resumes that
+    run, so ``wandb sync`` adds the video to it; otherwise a new ``render`` run is made.
+    """
+    from pathlib import Path
+
+    import wandb
+
+    run_id = None
+    if checkpoint is not None:
+        ckpt = Path(checkpoint).resolve()
+        if ckpt.parent.name == "checkpoints" and (ckpt.parents[3] / "wandb").is_dir():
+            run_id, save_dir, project = ckpt.parents[1].name, str(ckpt.parents[3]), ckpt.parents[2].name
+    run = wandb.init(project=project, dir=save_dir, mode="offline", id=run_id, resume="allow" if run_id else None,
+                     job_type="render")
+    try:
+        run.log({"episode_video": wandb.Video(video, caption=caption, format="gif")})
+        return run.dir.rsplit("/files", 1)[0]
+    finally:
+        run.finish()

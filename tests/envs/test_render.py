@@ -1,8 +1,10 @@
 """Top-down frames (render_mode="rgb_array") and the GIF of `gitsr render`."""
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -57,3 +59,16 @@ def test_gitsr_render_writes_one_frame_per_step(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "gitsr.cli", "render", "--policy", "random", "--output",
                           str(tmp_path / "ep.mp4")], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and ".gif" in bad.stderr
+
+
+def test_render_logs_the_video_to_an_offline_wandb_run(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "WANDB_MODE"}  # conftest disables W&B elsewhere
+    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "render", "--policy", "sumo", "--seed", "1",
+                           "--output", "ep.gif", "--wandb"], capture_output=True, text=True, timeout=300,
+                          cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    run = Path(json.loads(proc.stdout[proc.stdout.index("{"):])["wandb_run"])
+    if not run.is_absolute():
+        run = tmp_path / run
+    videos = list(run.glob("files/media/videos/*.gif"))
+    assert len(videos) == 1 and videos[0].stat().st_size == (tmp_path / "ep.gif").stat().st_size
