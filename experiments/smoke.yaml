@@ -1,14 +1,15 @@
-# A small grid that finishes on a 2-core CPU in under 10 minutes (the tests run a smaller one):
+# The smallest grid worth running: what the tests exercise (with their own root folder), and a
+# check of a set-up in about a minute on a 2-core CPU:
 #   gitsr experiment --config experiments/smoke.yaml && gitsr report runs/experiments/smoke
 name: smoke
-recipes: [gitsr, madqn, madqn_transformer, gitsr_scenecentric]
-seeds: [0, 1]
+recipes: [gitsr, madqn]
+seeds: [0]
 overrides:
-  trainer.max_epochs: 40
-  data.warmup_steps: 1000
-  data.buffer_size: 50000
-  data.epsilon_decay_steps: 1500
-eval_episodes: 10
+  trainer.max_epochs: 3
+  data.warmup_steps: 200
+  data.buffer_size: 5000
+  data.epsilon_decay_steps: 300
+eval_episodes: 3
 eval_seed: 0
 references: [random, sumo]
 cpus_per_trial: 1

@@ -175,9 +175,10 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
             todo.append(t)
     refs = [p for p in cfg.references if not (cfg.folder / "reference" / f"{p}.json").is_file()]
     if todo or refs:
-        if cfg.address:
+        started = not ray.is_initialized()
+        if started and cfg.address:
             ray.init(address=cfg.address, log_to_driver=False)
-        elif not ray.is_initialized():
+        elif started:
             ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
         options = {"num_cpus": cfg.cpus_per_trial, "max_retries": cfg.max_retries, "retry_exceptions": True}
         trial_task = ray.remote(run_trial).options(**options)
@@ -193,6 +194,8 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
             except Exception as exc:  # reported; the other trials go on
                 status[name] = {"status": "failed", "error": str(exc)[-2000:]}
             print(f"[gitsr experiment] {name}: {status[name]['status']}", flush=True)
+        if started:
+            ray.shutdown()
     summary = {"experiment": cfg.name, "folder": str(cfg.folder), "trials": status}
     (cfg.folder / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

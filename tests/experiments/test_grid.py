@@ -1,8 +1,14 @@
 """A real (tiny) experiment grid on a local Ray, its re-run, a failing trial, and its report."""
 
 import json
+import os
+import shutil
+import signal
+import socket
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -24,16 +30,16 @@ def gitsr(*args):
 
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
+    """experiments/smoke.yaml in a temporary root, plus a recipe that cannot run."""
     tmp = tmp_path_factory.mktemp("exp")
     broken = tmp / "broken.yaml"
     broken.write_text((RECIPES / "madqn.yaml").read_text().replace("in_dim: 150", "in_dim: 7"))
-    cfg = write(tmp / "tiny.yaml", {
-        "name": "tiny", "root": str(tmp / "runs"), "recipes": ["madqn", str(broken)], "seeds": [0],
-        "overrides": {"trainer.max_epochs": 2, "data.warmup_steps": 64, "data.buffer_size": 2000},
-        "eval_episodes": 2, "max_retries": 1})
+    smoke = yaml.safe_load((RECIPES.parent / "experiments" / "smoke.yaml").read_text())
+    smoke.update(root=str(tmp / "runs"), recipes=smoke["recipes"] + [str(broken)])
+    cfg = write(tmp / "smoke.yaml", smoke)
     first = gitsr("experiment", "--config", str(cfg))
     second = gitsr("experiment", "--config", str(cfg))
-    return tmp / "runs" / "tiny", first, second
+    return tmp / "runs" / "smoke", first, second
 
 
 def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
@@ -44,19 +50,19 @@ def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
     lines = first.stdout.splitlines()  # Ray's own messages come first; the summary is the last JSON
     start = max(i for i, line in enumerate(lines) if line == "{")
     statuses = json.loads("\n".join(lines[start:]))["trials"]
-    assert statuses["madqn-seed0"]["status"] == "finished"
+    assert statuses["madqn-seed0"]["status"] == statuses["gitsr-seed0"]["status"] == "finished"
     assert statuses["broken-seed0"]["status"] == "failed" and "in_dim: 150" in statuses["broken-seed0"]["error"]
     assert statuses["reference/random"]["status"] == statuses["reference/sumo"]["status"] == "finished"
     trial = folder / "trials" / "madqn-seed0"
     for name in ("done.json", "eval.json", "checkpoints/last.ckpt", "csv/version_0/metrics.csv", "fit.log"):
         assert (trial / name).is_file(), name
-    assert summary["experiment"] == "tiny"
+    assert summary["experiment"] == "smoke"
 
 
 def test_rerun_skips_finished_trials_and_retries_failed_ones(experiment):
     folder, _, second = experiment
     statuses = json.loads((folder / "summary.json").read_text())["trials"]
-    assert statuses["madqn-seed0"]["status"] == "skipped (finished before)"
+    assert statuses["madqn-seed0"]["status"] == statuses["gitsr-seed0"]["status"] == "skipped (finished before)"
     assert statuses["broken-seed0"]["status"] == "failed"  # tried again, still broken
     assert "reference/random" not in statuses  # its result was kept
 
@@ -66,9 +72,10 @@ def test_report_writes_the_table_and_figures(experiment, tmp_path):
     proc = gitsr("report", str(folder), "--output", str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-2000:]
     table = (tmp_path / "results.md").read_text()
-    assert "| madqn | 1 |" in table and "random (reference)" in table and "sumo (reference)" in table
+    assert "| gitsr | 1 |" in table and "| madqn | 1 |" in table
+    assert "random (reference)" in table and "sumo (reference)" in table
     rows = (tmp_path / "results.csv").read_text().splitlines()
-    assert rows[0].startswith("method,seeds,success rate") and len(rows) == 4
+    assert rows[0].startswith("method,seeds,success rate") and len(rows) == 5
     for fig in ("fig6_training.png", "fig7_speed.png", "fig3_grid.png"):
         assert (tmp_path / fig).stat().st_size > 5000, fig
 
@@ -90,3 +97,42 @@ def test_shipped_experiments_parse(name):
     assert cfg.references == ["random", "sumo"]
     if name == "paper":
         assert cfg.seeds == [0, 1, 2] and not cfg.overrides and len(cfg.recipes) == 7
+
+
+def test_the_same_grid_runs_on_a_running_ray_cluster(tmp_path):
+    """A head node started apart (as a cluster's would be) and the grid given its address.
+
+    The head runs with --block in its own process group, so stopping it stops only its processes.
+    """
+    port = "6391"
+    short = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # Ray's socket paths must stay under ~107 characters
+    head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", f"--port={port}",
+                             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats", "--block",
+                             f"--temp-dir={short}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            with socket.socket() as sock:
+                if sock.connect_ex(("127.0.0.1", int(port))) == 0:
+                    break
+            assert head.poll() is None, "ray start --head exited"
+            time.sleep(1)
+        else:
+            pytest.fail("the Ray head did not come up in 120 s")
+        smoke = yaml.safe_load((RECIPES.parent / "experiments" / "smoke.yaml").read_text())
+        smoke.update(root=str(tmp_path / "runs"), recipes=["madqn"], references=[],
+                     overrides={**smoke["overrides"], "trainer.max_epochs": 1})
+        cfg = write(tmp_path / "c.yaml", smoke)
+        proc = gitsr("experiment", "--config", str(cfg), "--address", f"127.0.0.1:{port}")
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        summary = json.loads((tmp_path / "runs" / "smoke" / "summary.json").read_text())
+        assert summary["trials"]["madqn-seed0"]["status"] == "finished"
+    finally:
+        if head.poll() is None:
+            os.killpg(head.pid, signal.SIGTERM)
+            try:
+                head.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(head.pid, signal.SIGKILL)
+        shutil.rmtree(short, ignore_errors=True)
