@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -32,7 +33,7 @@ class TopDownRenderer:
     margin: int = 10
     header: int = 16
 
-    @property
+    @cached_property  # every pixel conversion needs it: compute once per renderer
     def bounds(self) -> tuple[float, float, float, float]:
         pts = np.array([p for shape in self.lane_shapes for p in shape])
         half = self.lane_width / 2

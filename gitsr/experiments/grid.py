@@ -120,6 +120,15 @@ def _trial_config(folder: Path, trial: Trial) -> dict:
     }}
 
 
+def _evaluate(cfg: ExperimentConfig, who: list[str], out: Path, what: str, env: dict | None = None) -> None:
+    """``gitsr evaluate`` of a checkpoint or reference policy on the experiment's held-out seeds."""
+    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", *who, "--episodes", str(cfg.eval_episodes),
+                           "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(out)],
+                          capture_output=True, text=True, env=env, cwd=out.parent.parent)  # never a folder holding gitsr/
+    if proc.returncode != 0:
+        raise RuntimeError(f"{what}: evaluation failed:\n{proc.stderr[-2000:]}")
+
+
 def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
     """Train and evaluate one trial in subprocesses; raise on failure (Ray retries)."""
     folder = (cfg.folder / "trials" / trial.name).resolve()
@@ -137,12 +146,8 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
     if proc.returncode != 0:
         tail = (folder / "fit.log").read_text()[-2000:]
         raise RuntimeError(f"trial {trial.name}: gitsr fit exited with {proc.returncode}:\n{tail}")
-    ev = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", "--checkpoint",
-                         str(folder / "checkpoints" / "last.ckpt"), "--episodes", str(cfg.eval_episodes),
-                         "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(folder / "eval.json")],
-                        capture_output=True, text=True, env=env, cwd=folder.parent)
-    if ev.returncode != 0:
-        raise RuntimeError(f"trial {trial.name}: evaluation failed:\n{ev.stderr[-2000:]}")
+    _evaluate(cfg, ["--checkpoint", str(folder / "checkpoints" / "last.ckpt")], folder / "eval.json",
+              f"trial {trial.name}", env=env)
     done = {"trial": trial.name, "recipe": trial.recipe, "seed": trial.seed, "seconds": time.time() - start}
     (folder / "done.json").write_text(json.dumps(done))
     return done
@@ -151,11 +156,7 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
 def run_reference(cfg: ExperimentConfig, policy: str) -> dict:
     out = (cfg.folder / "reference" / f"{policy}.json").resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", "--policy", policy, "--episodes",
-                           str(cfg.eval_episodes), "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(out)],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"reference {policy}: evaluation failed:\n{proc.stderr[-2000:]}")
+    _evaluate(cfg, ["--policy", policy], out, f"reference {policy}")
     return {"reference": policy}
 
 

@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gitsr.evaluation import METRICS
+
 __all__ = ["write_report", "load_trials", "ABLATION_PAIRS"]
 
-METRICS = ("success_rate", "collisions", "mean_speed", "return")
 LABELS = {"success_rate": "success rate", "collisions": "collisions / episode", "mean_speed": "mean CAV speed (m/s)",
           "return": "return"}
 # agent-centric recipe -> its scene-centric twin (Fig. 8)
@@ -105,6 +106,7 @@ def grid_figure(path: Path, seed: int = 0, step: int = 24) -> None:
     env = HighwayOffRampEnv(cav_control="sumo", render_mode="rgb_array")
     try:
         obs, _ = env.reset(seed=seed)
+        frame = env.render()
         for _ in range(step):  # drive a while, keeping the last step at which some CAV is on the road
             nxt, _, terminated, truncated, _ = env.step([4] * env.n_cavs)
             if terminated or truncated or not nxt["agent_mask"].any():
