@@ -40,7 +40,8 @@ def test_cavs_attend_to_each_other(net):
     y = x.clone()
     y[0, 2] += 1.0
     a, b = net(x, mask), net(y, mask)
-    assert not torch.allclose(a[0, 0], b[0, 0])  # CAV 0 sees CAV 2's change through attention
+    # CAV 0 sees CAV 2's change through attention: by far more than rounding (measured ~0.25)
+    assert (a[0, 0] - b[0, 0]).abs().max() > 1e-2
 
 
 def test_no_cav_at_all_gives_zeros_not_nan(net):
@@ -58,9 +59,15 @@ def test_deepcopy_and_state_dict_round_trip(net):
 
 
 def test_gradients_reach_every_parameter(net):
+    # A random projection of the output, not out.sum(): the final LayerNorm's outputs sum to a
+    # constant (its bias), so every gradient upstream of it is analytically zero under .sum()
+    # and only rounding noise would be left to check.
     net.train()
-    net(torch.randn(2, 4, 6), torch.ones(2, 4)).sum().backward()
-    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.parameters())
+    out = net(torch.randn(2, 4, 6), torch.ones(2, 4))
+    weights = torch.randn(out.shape, generator=torch.Generator().manual_seed(1))
+    (out * weights).sum().backward()
+    for name, p in net.named_parameters():
+        assert p.grad is not None and p.grad.abs().max() > 1e-3, name  # measured >= 1.0 each
 
 
 def test_bad_input_is_named(net):
