@@ -16,8 +16,11 @@ def register_envs() -> None:
     import gymnasium
 
     if ENV_ID not in gymnasium.registry:
-        # the env truncates by itself (max_episode_steps argument); no TimeLimit wrapper on top
-        gymnasium.register(id=ENV_ID, entry_point="gitsr.envs.highway_offramp:HighwayOffRampEnv")
+        # The env truncates by itself (max_episode_steps argument): no TimeLimit wrapper on top. No passive
+        # env checker either: after one failed first reset (e.g. refused while another env owns libsumo) it
+        # fails every later step with a TypeError. The tests run gymnasium's full check_env instead.
+        gymnasium.register(id=ENV_ID, entry_point="gitsr.envs.highway_offramp:HighwayOffRampEnv",
+                           disable_env_checker=True)
 
 
 def __getattr__(name: str):

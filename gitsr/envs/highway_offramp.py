@@ -14,12 +14,20 @@ import numpy as np
 from gymnasium import spaces
 from libsumo import constants as tc
 
-from gitsr.envs.network import RoadNetwork, cached_network, write_vtypes
+from gitsr.envs.network import RoadNetwork, cached_network, default_cache_root, write_vtypes
 from gitsr.envs.observation import ObservationBuilder, SceneGeometry, VehicleState, n_features, reward_terms
 
 __all__ = ["HighwayOffRampEnv", "Departure", "CavStatus"]
 
 _STATE_VARS = (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LANE_ID)  # the one bulk read per step
+
+# SUMO options the env sets itself (with their short forms): the metrics, the collision rules and the
+# scenario depend on them, so ``sumo_args`` may not change them
+_OWNED_SUMO_OPTIONS = frozenset({
+    "--net-file", "-n", "--additional-files", "-a", "--route-files", "-r", "--configuration-file", "-c",
+    "--step-length", "--seed", "--random", "--begin", "-b", "--end", "-e",
+    "--collision.action", "--collision.mingap-factor", "--collision.check-junctions", "--time-to-teleport",
+})
 
 # libsumo holds one simulation per process: the env that owns it, and whether it runs.
 _owner: "weakref.ref[HighwayOffRampEnv] | None" = None
@@ -58,9 +66,9 @@ class Departure:
     speed: float | None = None
 
 
-def _default_cache() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "gitsr" / "networks"
+def _require_int(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
 
 
 class HighwayOffRampEnv(gym.Env):
@@ -155,8 +163,11 @@ class HighwayOffRampEnv(gym.Env):
             their exit routes with its own models and actions are ignored (the
             SUMO-native reference policy).
         network_cache: folder for built road networks (default
-            ``$XDG_CACHE_HOME/gitsr/networks`` or ``~/.cache/gitsr/networks``).
-        sumo_args: extra command-line options for SUMO (e.g. output files).
+            ``$XDG_CACHE_HOME/gitsr/networks`` or ``~/.cache/gitsr/networks``; where that
+            cannot be written, a folder in the temporary directory, with a warning).
+        sumo_args: extra command-line options for SUMO (e.g. output files). Options the env
+            sets itself (network, step length, seed, begin/end, collision and teleport rules)
+            are refused with ``ValueError``.
         render_mode: ``None`` (default) or ``"rgb_array"``: :meth:`render` returns a top-down
             frame of the road (HDVs green, CAVs coloured by their exit, collisions marked).
     """
@@ -191,13 +202,20 @@ class HighwayOffRampEnv(gym.Env):
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
+        for name, value in (("n_cavs", n_cavs), ("n_hdvs", n_hdvs), ("n_lanes", n_lanes), ("grid_cells", grid_cells),
+                            ("max_episode_steps", max_episode_steps)):
+            _require_int(name, value)
         exits = tuple(float(x) for x in exits)
+        if not exits:
+            raise ValueError("exits must give at least one off-ramp position, got none")
         if n_cavs < 1:
             raise ValueError(f"n_cavs must be at least 1, got {n_cavs}")
         if n_hdvs < 0:
             raise ValueError(f"n_hdvs must be non-negative, got {n_hdvs}")
         if cav_exits is None:
             cav_exits = [i * len(exits) // n_cavs + 1 for i in range(n_cavs)]
+        for e in cav_exits:
+            _require_int("cav_exits", e)
         cav_exits = tuple(int(e) for e in cav_exits)
         if len(cav_exits) != n_cavs or not all(1 <= e <= len(exits) for e in cav_exits):
             raise ValueError(f"cav_exits must give an exit in 1..{len(exits)} for each of the {n_cavs} CAVs, "
@@ -212,6 +230,12 @@ class HighwayOffRampEnv(gym.Env):
                 raise ValueError(f"{name} must be positive, got {value}")
         if depart_window < 0:
             raise ValueError(f"depart_window must be non-negative, got {depart_window}")
+        if isinstance(sumo_args, str):
+            raise ValueError(f"sumo_args must be a list of options, not one string: {sumo_args!r}")
+        owned = sorted({str(a).split("=", 1)[0] for a in sumo_args} & _OWNED_SUMO_OPTIONS)
+        if owned:
+            raise ValueError(f"sumo_args may not set {owned}: the env sets these itself (its metrics, collision "
+                             "rules and scenario depend on them); use the env's own arguments (e.g. step_length)")
 
         self.n_cavs, self.n_hdvs = int(n_cavs), int(n_hdvs)
         self.n_vehicles = self.n_cavs + self.n_hdvs
@@ -228,7 +252,7 @@ class HighwayOffRampEnv(gym.Env):
         self.render_mode = render_mode
         self._closed = False
 
-        cache = Path(network_cache) if network_cache is not None else _default_cache()
+        cache = Path(network_cache) if network_cache is not None else default_cache_root()
         self.network: RoadNetwork = cached_network(cache, length=float(road_length), n_lanes=int(n_lanes),
                                                    exits=exits, v_max=float(v_max))
         self._vtypes = self.network.net_file.with_name(f"vtypes-{len(exits)}.add.xml")
@@ -263,6 +287,17 @@ class HighwayOffRampEnv(gym.Env):
         self.action_space = spaces.MultiDiscrete(np.full(C, 9, np.int64))
         self._needs_reset = True
 
+    def __deepcopy__(self, memo):
+        raise TypeError(self._no_copy())
+
+    def __reduce_ex__(self, protocol):
+        raise TypeError(self._no_copy())
+
+    def _no_copy(self) -> str:
+        return (f"{type(self).__name__} cannot be copied or pickled: it drives this process's one libsumo "
+                "simulation, which a copy would share. Create another env from the same arguments in its own "
+                "process instead (e.g. gymnasium.vector.AsyncVectorEnv with a factory function).")
+
     # ------------------------------------------------------------------ process-wide libsumo ownership
     def _claim(self) -> None:
         global _owner
@@ -289,9 +324,6 @@ class HighwayOffRampEnv(gym.Env):
             "--no-step-log": "true",
             "--no-warnings": "true",
         }
-        # SUMO refuses an option given twice: one of the user's sumo_args replaces ours
-        for name in self.sumo_args:
-            ours.pop(name, None)
         return [item for pair in ours.items() for item in pair] + list(self.sumo_args)
 
     def _load(self, seed: int) -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Sequence
 from xml.sax.saxutils import quoteattr
 
-__all__ = ["RoadNetwork", "build_network", "sumo_home"]
+__all__ = ["RoadNetwork", "build_network", "cached_network", "default_cache_root", "sumo_home"]
 
 _TOLERANCE = 0.01  # metres between a diverge and its nominal exit position
 
@@ -250,12 +250,62 @@ def write_vtypes(path: str | os.PathLike, v_max: float, cav_exits: int) -> None:
     os.replace(tmp, path)  # atomic: another process never reads half a file
 
 
+def default_cache_root() -> Path:
+    """``$XDG_CACHE_HOME/gitsr/networks`` (or ``~/.cache/gitsr/networks``), where networks are cached.
+
+    Where that folder cannot be written (a read-only home, say), a folder in the system's
+    temporary directory is used instead, with a warning that names the variable to set.
+    """
+    import tempfile
+    import warnings
+
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    root = Path(base) / "gitsr" / "networks"
+    problem = _unwritable(root)
+    if problem is None:
+        return root
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    fallback = Path(tempfile.gettempdir()) / f"gitsr-{uid}" / "networks"
+    if _unwritable(fallback) is not None:
+        raise RuntimeError(f"cannot cache road networks in {root} ({problem}) nor in {fallback}: set XDG_CACHE_HOME "
+                           "to a writable folder or pass network_cache=")
+    warnings.warn(f"cannot cache road networks in {root} ({problem}); using {fallback}. Set XDG_CACHE_HOME to a "
+                  "writable folder (or pass network_cache=) to keep them across reboots.", RuntimeWarning, stacklevel=2)
+    return fallback
+
+
+def _unwritable(folder: Path) -> str | None:
+    """Why ``folder`` cannot hold new files, or ``None`` if it can (tried, not guessed: root passes access())."""
+    import tempfile
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as exc:
+        return f"{type(exc).__name__}: {exc.strerror or exc}"
+    return None
+
+
+def _read_cached(folder: Path) -> RoadNetwork | None:
+    """The network cached in ``folder``, or ``None`` if it is missing or damaged (e.g. a truncated file)."""
+    import json
+
+    try:
+        data = json.loads((folder / "network.json").read_text())
+        for name in ("exits", "main_edges", "ramp_edges"):
+            data[name] = tuple(data[name])
+        net = RoadNetwork(net_file=folder / "net.net.xml", **data)
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+    return net if net.net_file.is_file() else None
+
+
 def cached_network(cache_root: str | os.PathLike, **params) -> RoadNetwork:
     """:func:`build_network` once per geometry: reuse the build in ``cache_root`` when present.
 
     The key is the geometry and the SUMO version, so a SUMO upgrade rebuilds. A build
     is written to a private folder and renamed into place, so concurrent processes
-    never read a half-written network.
+    never read a half-written network; a damaged cache entry is rebuilt.
     """
     import hashlib
     import json
@@ -267,21 +317,32 @@ def cached_network(cache_root: str | os.PathLike, **params) -> RoadNetwork:
     key = hashlib.sha256(json.dumps([params, version("eclipse-sumo")]).encode()).hexdigest()[:16]
     root = Path(cache_root)
     folder = root / key
-    meta = folder / "network.json"
-    if not meta.exists():
-        root.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root))
-        try:
-            net = build_network(tmp, **params)
-            fields = {k: v for k, v in vars(net).items() if k != "net_file"}
-            (tmp / "network.json").write_text(json.dumps(fields))
+    net = _read_cached(folder)
+    if net is not None:
+        return net
+    problem = _unwritable(root)
+    if problem is not None:
+        raise RuntimeError(f"cannot build the road network into the cache folder {root} ({problem}): "
+                           "pass a writable network_cache")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root))
+    try:
+        net = build_network(tmp, **params)
+        fields = {k: v for k, v in vars(net).items() if k != "net_file"}
+        (tmp / "network.json").write_text(json.dumps(fields))
+        if folder.exists() and _read_cached(folder) is None:  # damaged: move it aside, then replace it
+            aside = root / f".{key}-broken-{os.getpid()}"
             try:
-                tmp.rename(folder)
-            except OSError:  # another process got there first: use its build
+                folder.rename(aside)
+            except OSError:  # another process moved it first
                 pass
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-    data = json.loads(meta.read_text())
-    for name in ("exits", "main_edges", "ramp_edges"):
-        data[name] = tuple(data[name])
-    return RoadNetwork(net_file=folder / "net.net.xml", **data)
+            shutil.rmtree(aside, ignore_errors=True)
+        try:
+            tmp.rename(folder)
+        except OSError:  # another process got there first: use its build
+            pass
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    net = _read_cached(folder)
+    if net is None:
+        raise RuntimeError(f"the cached road network in {folder} is damaged and could not be replaced: delete the folder")
+    return net

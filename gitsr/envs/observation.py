@@ -88,7 +88,19 @@ class VehicleState:
         )
 
 
-@numba.njit(cache=True, nogil=True)
+def _compiled(fn):
+    """``numba.njit`` with the on-disk cache where numba finds a writable place for it.
+
+    With none (a read-only install and home), numba refuses ``cache=True`` at import; the
+    kernel is then compiled in each process instead (about a second), and works the same.
+    """
+    try:
+        return numba.njit(cache=True, nogil=True)(fn)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(nogil=True)(fn)
+
+
+@_compiled
 def _observe_kernel(present, x, v, lane, length, vtype, n_cavs, n_lanes, grid_cells, scene_cells,
                     cell, v_max, road_length, perception_range):
     n_veh = present.shape[0]

@@ -269,3 +269,63 @@ def test_thousand_resets_do_not_grow_memory(make_env):
     for seed in range(1000):
         env.reset(seed=seed)
     assert _rss_mib() - before < 20.0
+
+
+def test_closing_the_first_env_lets_a_refused_second_one_run():
+    """Through gym.make, as users build it: a refused first reset must not break the env's later steps."""
+    first, second = gym.make(gitsr.ENV_ID), gym.make(gitsr.ENV_ID)
+    try:
+        first.reset(seed=0)
+        with pytest.raises(RuntimeError, match="one simulation per process"):
+            second.reset(seed=0)
+        first.close()
+        second.reset(seed=0)
+        for _ in range(3):
+            second.step(np.full(4, KEEP))
+    finally:
+        first.close()
+        second.close()
+
+
+def test_copy_and_pickle_are_refused(make_env):
+    import copy
+    import pickle
+
+    env = make_env()
+    env.reset(seed=0)
+    for attempt in (lambda: copy.deepcopy(env), lambda: pickle.dumps(env), lambda: copy.deepcopy(gym.make(gitsr.ENV_ID))):
+        with pytest.raises(TypeError, match="cannot be copied or pickled"):
+            attempt()
+    env.step([KEEP] * 4)  # the original is untouched
+
+
+@pytest.mark.parametrize("args", [["--step-length", "2"], ["--step-length=2"], ["--seed", "3"], ["-n", "x.net.xml"],
+                                  ["--collision.action", "warn"], ["--end", "10"]])
+def test_sumo_args_may_not_override_what_the_env_owns(make_env, args):
+    with pytest.raises(ValueError, match=f"sumo_args may not set .*{args[0].split('=')[0]}"):
+        make_env(sumo_args=args)
+
+
+def test_output_sumo_args_are_passed_through(make_env, tmp_path):
+    out = tmp_path / "summary.xml"
+    env = make_env(sumo_args=["--summary-output", str(out)], max_episode_steps=2)
+    env.reset(seed=0)
+    env.step([KEEP] * 4)
+    env.step([KEEP] * 4)
+    env.close()
+    assert "<step " in out.read_text()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"n_lanes": 2.7}, "n_lanes must be an integer, got 2.7"),
+    ({"n_cavs": 4.0}, "n_cavs must be an integer"),
+    ({"n_hdvs": "10"}, "n_hdvs must be an integer"),
+    ({"max_episode_steps": 99.5}, "max_episode_steps must be an integer"),
+    ({"grid_cells": True}, "grid_cells must be an integer"),
+    ({"cav_exits": (1, 1.5, 2, 2)}, "cav_exits must be an integer"),
+    ({"exits": []}, "at least one off-ramp"),
+    ({"sumo_args": "--summary-output x.xml"}, "list of options"),
+])
+def test_non_integer_counts_and_empty_exits_are_refused(make_env, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_env(**kwargs)
