@@ -1,4 +1,4 @@
-"""The ``gitsr`` command: ``gitsr fit|validate ...`` (LightningCLI), ``evaluate``, ``render``, ``experiment``, ``report``."""
+"""The ``gitsr`` command: ``gitsr fit`` (LightningCLI), ``evaluate``, ``render``, ``experiment``, ``report``."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import os
 import sys
 from pathlib import Path
 
-LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
 
 
 def run_dir(trainer) -> str:
@@ -29,10 +28,12 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
     its checkpoints (``runs/gitsr/<run id>/`` for W&B), so runs never collide. ``run=False`` only
     builds the model, datamodule and trainer (no subcommand in ``args`` then).
     """
+    from lightning.fabric.plugins import CheckpointIO
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
     from gitsr.rl import MADQN, ReplayDataModule
+    from gitsr.rl.checkpoint import AtomicCheckpointIO
 
     class SaveRunConfig(SaveConfigCallback):
         """Saves the config into the run's own folder instead of the shared ``save_dir``."""
@@ -47,6 +48,11 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
             self.already_saved = True
 
     class GitsrCLI(LightningCLI):
+        @staticmethod
+        def subcommands() -> dict[str, set[str]]:
+            # validate/test/predict need loops this RL module does not have: only fit is offered
+            return {"fit": LightningCLI.subcommands()["fit"]}
+
         def instantiate_trainer(self, **kwargs):
             # a checkpoint every episode with last.ckpt, unless checkpointing is off or configured by hand
             trainer = self._get(self.config_init, "trainer", default={})
@@ -54,7 +60,15 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
             if trainer.get("enable_checkpointing") is not False and not any(
                     isinstance(c, ModelCheckpoint) for c in callbacks):
                 kwargs["callbacks"] = [*callbacks, ModelCheckpoint(save_last=True)]
+            plugins = trainer.get("plugins") or []
+            plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
+            if not any(isinstance(p, CheckpointIO) for p in plugins):
+                kwargs["plugins"] = [*plugins, AtomicCheckpointIO()]  # a killed run never leaves half a file
             return super().instantiate_trainer(**kwargs)
+
+        def before_fit(self) -> None:
+            # the env's arguments and the network's widths, checked before any run folder is made
+            self.datamodule.check_model(self.model)
 
     return GitsrCLI(
         MADQN,
@@ -73,17 +87,18 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
 
 
 def _evaluate(args: argparse.Namespace) -> None:
-    from gitsr.evaluation import evaluate
+    from gitsr.evaluation import check_output, evaluate
 
+    check_output(args.output)
     result = evaluate(args.policy, args.checkpoint, args.episodes, args.seed)
     if not args.per_episode:
         result.pop("per_episode")
     text = json.dumps(result, indent=2)
+    print(text, flush=True)  # first: the figures are never lost to a failing write
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         with open(args.output, "w") as f:
             f.write(text + "\n")
-    print(text)
 
 
 def _render(args: argparse.Namespace) -> None:
@@ -124,15 +139,26 @@ def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     who.add_argument("--checkpoint", help="a checkpoint of 'gitsr fit': its greedy policy, on its env")
 
 
+def _fit(argv: list[str] | None) -> None:
+    """``gitsr fit``: LightningCLI, with a bad value's one-line message instead of a traceback."""
+    try:
+        lightning_cli(argv)  # None: LightningCLI reads sys.argv itself
+    except ValueError as exc:
+        print(f"gitsr fit: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
 def main(argv: list[str] | None = None) -> None:
     from_command_line = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in LIGHTNING_COMMANDS:
-        lightning_cli(None if from_command_line else argv)  # LightningCLI reads sys.argv itself
+    if argv and argv[0] == "fit":
+        _fit(None if from_command_line else argv)
         return
     parser = argparse.ArgumentParser(
         prog="gitsr", description=f"{__doc__} Run 'gitsr fit --help' for training.")
     commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("fit", help="train a recipe: gitsr fit --config recipes/gitsr.yaml (see gitsr fit --help)",
+                        add_help=False)  # only listed here: 'gitsr fit ...' goes to LightningCLI above
     ev = commands.add_parser("evaluate", help="evaluate a policy on the off-ramp scenario; prints JSON")
     _add_policy_arguments(ev)
     ev.add_argument("--episodes", type=int, default=10)
@@ -161,7 +187,7 @@ def main(argv: list[str] | None = None) -> None:
         args.func(args)
     except (ValueError, RuntimeError, FileNotFoundError, KeyError) as exc:
         print(f"gitsr {args.command}: error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from exc
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 __all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "run_episodes", "summarize", "resolve_policy", "evaluate",
-           "render_episode", "log_video_to_wandb", "METRICS"]
+           "render_episode", "log_video_to_wandb", "check_output", "METRICS"]
 
 METRICS = ("success_rate", "collisions", "mean_speed", "return")
 
@@ -75,23 +75,18 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None):
     """``(name, env_id, env_kwargs, make_policy)`` of a reference policy or a checkpoint.
 
     ``make_policy(n_cavs, seed)`` builds the policy once the env exists. A checkpoint brings
-    the env it was trained on (its datamodule's ``env_id`` and ``env_kwargs``).
+    the env it was trained on (its datamodule's ``env_id`` and ``env_kwargs``); it is read
+    with ``weights_only=True`` (:func:`gitsr.rl.checkpoint.load_checkpoint`), so loading it
+    runs no code from the file.
     """
     import gitsr
 
     if (policy is None) == (checkpoint is None):
         raise ValueError("give either a reference policy or a checkpoint")
     if checkpoint is not None:
-        from pathlib import Path
+        from gitsr.rl.checkpoint import load_module
 
-        import torch
-
-        from gitsr.rl import MADQN
-
-        if not Path(checkpoint).is_file():
-            raise FileNotFoundError(f"no checkpoint at {checkpoint}")
-        data = torch.load(checkpoint, map_location="cpu", weights_only=False).get("datamodule_hyper_parameters") or {}
-        module = MADQN.load_from_checkpoint(checkpoint, map_location="cpu")
+        module, data = load_module(checkpoint)
         return (f"checkpoint:{checkpoint}", data.get("env_id", gitsr.ENV_ID), dict(data.get("env_kwargs") or {}),
                 lambda n_cavs, seed: GreedyPolicy(module))
     if policy == "random":
@@ -99,6 +94,26 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None):
     if policy == "sumo":
         return "sumo", gitsr.ENV_ID, {"cav_control": "sumo"}, lambda n_cavs, seed: KeepPolicy(n_cavs)
     raise ValueError(f"unknown reference policy {policy!r}; choose 'random' or 'sumo'")
+
+
+def check_output(output: str | None) -> None:
+    """Refuse, before any work, an output path that cannot be written (a folder, an unwritable place)."""
+    import tempfile
+    from pathlib import Path
+
+    if output is None:
+        return
+    path = Path(output)
+    if path.is_dir():
+        raise ValueError(f"the output {output!r} is a directory; give a file path")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path.parent).close()
+        if path.exists():
+            with open(path, "ab"):
+                pass
+    except OSError as exc:
+        raise ValueError(f"cannot write the output {output!r}: {exc.strerror or exc}") from None
 
 
 def _check_seeds(seed: int, episodes: int) -> None:
@@ -142,6 +157,7 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
     import gymnasium as gym
     from PIL import Image
 
+    check_output(output)
     if Path(output).suffix.lower() != ".gif":
         raise ValueError(f"render writes animated GIFs: give an output path ending in .gif, not {output!r}")
     _check_seeds(seed, 1)

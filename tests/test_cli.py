@@ -35,3 +35,42 @@ def test_evaluate_rejects_bad_input():
     assert proc.returncode == 2 and "invalid choice" in proc.stderr
     proc = gitsr("evaluate", "--policy", "random", "--episodes", "0")
     assert proc.returncode == 2 and "episodes must be at least 1" in proc.stderr
+
+
+@pytest.mark.parametrize("command", [["evaluate", "--policy", "random", "--episodes", "2"],
+                                     ["render", "--policy", "random"]])
+def test_an_unwritable_output_is_refused_before_any_episode(command, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for output, match in ((tmp_path, "is a directory"), (blocker / "x.gif", "cannot write the output")):
+        proc = gitsr(*command, "--output", str(output))
+        assert proc.returncode == 2 and match in proc.stderr, proc.stderr
+        assert proc.stdout == "" and "Traceback" not in proc.stderr  # no episode ran, no traceback
+
+
+@pytest.mark.parametrize("content", [b"not a checkpoint\n", b""])
+def test_a_file_that_is_not_a_checkpoint_is_one_line(content, tmp_path):
+    path = tmp_path / "x.ckpt"
+    path.write_bytes(content)
+    for command in ("evaluate", "render"):
+        proc = gitsr(command, "--checkpoint", str(path))
+        assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr
+        assert f"{path} is not a gitsr checkpoint" in proc.stderr
+
+
+def test_a_crafted_checkpoint_runs_no_code(tmp_path):
+    marker = tmp_path / "pwned"
+    path = tmp_path / "evil.ckpt"
+    code = (f"import pathlib, torch\nclass E:\n    def __reduce__(self):\n        return (pathlib.Path.touch, "
+            f"(pathlib.Path({str(marker)!r}),))\ntorch.save({{'state_dict': {{}}, 'hyper_parameters': "
+            f"{{'q_network': E()}}}}, {str(path)!r})")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    proc = gitsr("evaluate", "--checkpoint", str(path), "--episodes", "1")
+    assert proc.returncode == 2 and "not a gitsr checkpoint" in proc.stderr
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("command", ["validate", "test", "predict", "fti"])
+def test_only_working_subcommands_are_offered(command):
+    proc = gitsr(command)
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr and "'fit'" in proc.stderr

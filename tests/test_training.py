@@ -74,7 +74,7 @@ def test_same_seed_gives_the_same_losses(first_run, tmp_path):
 
 def test_resume_continues_the_step_count_and_epsilon(first_run, tmp_path):
     ckpt = first_run / "checkpoints" / "last.ckpt"
-    state = torch.load(ckpt, weights_only=False)
+    state = torch.load(ckpt, weights_only=True)
     steps_before, global_before = state["ReplayDataModule"]["env_steps"], state["global_step"]
     eps_before = column(metrics(first_run), "episode/epsilon")[-1]
     resumed = fit(tmp_path, f"--ckpt_path={ckpt}", episodes=4)
@@ -83,7 +83,7 @@ def test_resume_continues_the_step_count_and_epsilon(first_run, tmp_path):
     assert len(env_steps) == 2  # episodes 3 and 4 only
     assert env_steps[0] > steps_before and eps[0] < eps_before
     assert [int(float(r["epoch"])) for r in rows if r.get("episode/env_steps")] == [2, 3]
-    after = torch.load(resumed / "checkpoints" / "last.ckpt", weights_only=False)
+    after = torch.load(resumed / "checkpoints" / "last.ckpt", weights_only=True)
     assert after["global_step"] > global_before and after["ReplayDataModule"]["episodes"] == 4
 
 
@@ -108,3 +108,27 @@ def test_bad_config_is_named(tmp_path):
     bad.write_text(Path(RECIPE).read_text().replace("in_dim: 153", "in_dim: 150"))
     proc = gitsr("fit", "--config", str(bad), "--trainer.max_epochs=1", *SMALL, "--trainer.logger=false", cwd=tmp_path)
     assert proc.returncode != 0 and "in_dim: 153" in proc.stderr
+
+
+@pytest.mark.parametrize("arg, message", [
+    ("--data.batch_size=0", "batch_size must be at least 1, got 0"),
+    ("--model.gamma=1.5", "gamma must be in [0, 1], got 1.5"),
+    ("--data.env_kwargs.n_cavs=0", "n_cavs must be at least 1, got 0"),
+    ("--data.env_kwargs.exits=[]", "exits must give at least one off-ramp position"),
+    ("--data.env_kwargs.n_hdvs=6", "set in_dim: 110 in the recipe"),  # madqn's feature-list width is the env's
+    ("--data.buffer_size=10", "buffer_size (10) must hold at least one batch"),
+])
+def test_bad_fit_arguments_are_one_line_and_leave_no_run_folder(arg, message, tmp_path):
+    recipe = str(Path(RECIPE).with_name("madqn.yaml"))
+    env = {k: v for k, v in os.environ.items() if k != "WANDB_MODE"}  # the recipe's own offline W&B logger
+    proc = gitsr("fit", "--config", recipe, "--trainer.max_epochs=1", arg, cwd=tmp_path, env=env)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "gitsr fit: error: " in proc.stderr and message in proc.stderr and "Traceback" not in proc.stderr
+    assert list(tmp_path.iterdir()) == []  # no runs/, no version_N/, no offline W&B run
+
+
+def test_project_checkpoints_load_without_unpickling_code(first_run):
+    from gitsr.rl.checkpoint import load_module
+
+    module, data = load_module(first_run / "checkpoints" / "last.ckpt")
+    assert data["env_id"] == "gitsr/HighwayOffRamp-v0" and module.obs_keys

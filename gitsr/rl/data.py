@@ -90,6 +90,8 @@ class ReplayDataModule(L.LightningDataModule):
                             ("epsilon_decay_steps", epsilon_decay_steps)):
             if value < 1:
                 raise ValueError(f"{name} must be at least 1, got {value}")
+        if buffer_size < batch_size:
+            raise ValueError(f"buffer_size ({buffer_size}) must hold at least one batch (batch_size={batch_size})")
         if warmup_steps < 0:
             raise ValueError(f"warmup_steps must be non-negative, got {warmup_steps}")
         if not 0.0 <= epsilon_end <= epsilon_start <= 1.0:
@@ -115,11 +117,40 @@ class ReplayDataModule(L.LightningDataModule):
     def next_episode_seed(self) -> int:
         return int(self.seed_rng.integers(TRAIN_SEED_OFFSET, 2 * TRAIN_SEED_OFFSET))
 
-    def setup(self, stage: str) -> None:
+    def make_env(self) -> gym.Env:
+        """The training env (built once; SUMO itself starts on its first reset)."""
         if self.env is None:
             import gitsr  # noqa: F401  (registers the env id)
 
             self.env = gym.make(self.env_id, **self.env_kwargs)
+        return self.env
+
+    def check_model(self, module) -> None:
+        """Fail early, with the env's or the network's own message, if ``module`` cannot train on this env.
+
+        Builds the env (its arguments are checked; SUMO is not started) and runs the network once
+        on an all-zero observation of the env's space (eval mode, no gradients, no random draws).
+        """
+        import torch
+
+        env = self.make_env()
+        space = env.observation_space
+        missing = [k for k in module.obs_keys if k not in space.spaces]
+        if missing:
+            raise ValueError(f"the network reads observation keys {missing} that {self.env_id} does not have "
+                             f"(it has {sorted(space.spaces)})")
+        obs = {k: torch.zeros((1, *space[k].shape), dtype=torch.from_numpy(np.zeros(0, space[k].dtype)).dtype)
+               for k in module.obs_keys}
+        training = module.training
+        module.eval()
+        try:
+            with torch.no_grad():
+                module(obs)
+        finally:
+            module.train(training)
+
+    def setup(self, stage: str) -> None:
+        self.make_env()
         if self.buffer is None:
             keys = self.trainer.lightning_module.obs_keys
             self.buffer = ReplayBuffer(self.buffer_size, self.env.observation_space, keys,

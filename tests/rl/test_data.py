@@ -48,3 +48,26 @@ def test_warm_up_fills_the_buffer_with_random_steps_without_moving_the_schedule(
 def test_bad_arguments_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
         ReplayDataModule(**kwargs)
+
+
+def test_a_buffer_smaller_than_a_batch_is_refused():
+    with pytest.raises(ValueError, match=r"buffer_size \(10\) must hold at least one batch \(batch_size=32\)"):
+        ReplayDataModule(buffer_size=10, batch_size=32)
+    ReplayDataModule(buffer_size=32, batch_size=32)  # exactly one batch is fine
+
+
+def test_check_model_names_a_width_that_does_not_fit_the_env(tmp_path):
+    from gitsr.encoders import TokenMLP
+    from gitsr.models import FeatureListBranch, QNetwork
+    from gitsr.rl import MADQN
+
+    def module(in_dim):
+        return MADQN(QNetwork([FeatureListBranch(TokenMLP(in_dim, out_dim=8))], head_hidden=[8]))
+
+    dm = ReplayDataModule(env_kwargs={"n_hdvs": 6, "network_cache": str(tmp_path)})
+    try:
+        dm.check_model(module(110))  # with 6 HDVs the feature list has 110 values per CAV
+        with pytest.raises(ValueError, match="in_dim: 110"):
+            dm.check_model(module(150))
+    finally:
+        dm.teardown("fit")

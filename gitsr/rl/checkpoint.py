@@ -1,0 +1,121 @@
+"""Checkpoints: written atomically beside their target, read without running code from them."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import zipfile
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import torch
+from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
+
+__all__ = ["AtomicCheckpointIO", "load_checkpoint", "load_module", "NotACheckpointError"]
+
+
+class NotACheckpointError(ValueError):
+    """The file is not a checkpoint of ``gitsr fit`` (or is damaged)."""
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint I/O, but a checkpoint replaces its file only once fully on disk.
+
+    Lightning's default stages the file in the system's temporary folder and moves it into
+    place; where that folder is on another filesystem (``TMPDIR=/dev/shm``), the move is a
+    copy, and a kill during it leaves a truncated checkpoint and a stray temporary file. Here
+    the checkpoint is written to a hidden file in its own folder, flushed to disk (fsync) and
+    renamed over the target, which is atomic within a filesystem: a reader sees the old file
+    or the new one, never a part. A temporary file left by a killed process is removed by
+    the next save into the same folder.
+    """
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Optional[Any] = None) -> None:
+        if storage_options is not None:
+            raise TypeError(f"{type(self).__name__} takes no storage_options")
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temporaries(path)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            with open(tmp, "wb") as f:
+                torch.save(checkpoint, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        _fsync_folder(path.parent)  # the rename itself survives a power cut
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2:-len(".tmp")]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            tmp.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def _fsync_folder(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | Callable | None = "cpu") -> dict[str, Any]:
+    """The contents of a ``gitsr fit`` checkpoint, read with ``torch.load(weights_only=True)``.
+
+    ``weights_only`` unpickles tensors, containers and plain values only, so a crafted file
+    cannot run code while it is read. Anything that is not such a checkpoint (a text or empty
+    file, a damaged archive, another program's pickle) raises :class:`NotACheckpointError`,
+    one line naming the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        data = torch.load(path, map_location=map_location, weights_only=True)
+    except (pickle.UnpicklingError, EOFError, zipfile.BadZipFile, RuntimeError, ValueError, TypeError,
+            AttributeError, ImportError, IndexError, KeyError, UnicodeDecodeError) as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if isinstance(exc, pickle.UnpicklingError) and "weights_only" in str(exc):
+            reason = "it holds objects other than tensors and plain values, which are not loaded (weights_only)"
+        raise NotACheckpointError(f"{path} is not a gitsr checkpoint: {reason[:300]}") from None
+    hparams = data.get("hyper_parameters") if isinstance(data, dict) else None
+    if not isinstance(hparams, dict) or "q_network" not in hparams or "state_dict" not in data:
+        raise NotACheckpointError(f"{path} is not a gitsr checkpoint: it holds no MADQN model and hyper-parameters")
+    return data
+
+
+def load_module(path: str | os.PathLike, map_location: str = "cpu"):
+    """``(MADQN, datamodule hyper-parameters)`` of a checkpoint; see :func:`load_checkpoint`.
+
+    The network is rebuilt from the checkpoint's configuration (its ``class_path`` entries are
+    imported and must be ``torch.nn.Module`` classes, as in a recipe), then its weights loaded.
+    """
+    from gitsr.rl.madqn import MADQN
+
+    data = load_checkpoint(path, map_location)
+    try:
+        module = MADQN.load_from_checkpoint(path, map_location=map_location, weights_only=True)
+    except (RuntimeError, ValueError, TypeError, KeyError) as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise NotACheckpointError(f"{path}: its model could not be rebuilt: {reason[:300]}") from None
+    return module, dict(data.get("datamodule_hyper_parameters") or {})
