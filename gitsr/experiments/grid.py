@@ -4,7 +4,11 @@ Each trial is one ``gitsr fit`` in its own process (libsumo: one simulation per 
 scheduled as a Ray task with ``cpus_per_trial`` CPUs: a local Ray runs as many trials at once as
 the cores allow; given the ``address`` of a running Ray cluster, the same grid spreads over it
 (each node needs this package installed). A trial that fails is retried ``max_retries`` times,
-then reported; the others go on. A trial that finished (``done.json``) is skipped on re-run.
+then reported; the others go on. Every attempt at a trial (a retry, a re-run after an
+interruption) starts from an empty trial folder, so what is evaluated is always the model that
+attempt trained. A trial that finished (``done.json``) is skipped on re-run only if it ran the
+same configuration (recipe file contents, seed, overrides, evaluation settings); a changed
+configuration is refused, naming the trials and what changed.
 
 Layout of ``<root>/<name>/``::
 
@@ -17,8 +21,10 @@ Layout of ``<root>/<name>/``::
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -65,7 +71,15 @@ class ExperimentConfig:
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "ExperimentConfig":
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        try:
+            data = yaml.safe_load(Path(path).read_text())
+        except yaml.YAMLError as exc:
+            where = getattr(exc, "problem_mark", None)
+            line = f" at line {where.line + 1}" if where is not None else ""
+            raise ValueError(f"{path}: not valid YAML{line}: {getattr(exc, 'problem', None) or exc}") from None
+        data = {} if data is None else data
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: an experiment is a mapping of keys, got {type(data).__name__}")
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -73,6 +87,7 @@ class ExperimentConfig:
         missing = [k for k in ("name", "recipes") if k not in data]
         if missing:
             raise ValueError(f"{path}: missing {missing}")
+        _check_types(path, data)
         cfg = cls(**data)
         if not cfg.recipes or not cfg.seeds:
             raise ValueError(f"{path}: recipes and seeds must not be empty")
@@ -81,6 +96,15 @@ class ExperimentConfig:
             raise ValueError(f"{path}: unknown reference policies {bad}; known: ['random', 'sumo']")
         for recipe in cfg.recipes:
             cfg.recipe_path(recipe)  # fails early, naming the recipe
+        names: dict[str, str] = {}
+        for recipe in cfg.recipes:
+            name = Path(recipe).stem
+            if name in names:
+                raise ValueError(f"{path}: recipes {names[name]!r} and {recipe!r} would share the trial folders "
+                                 f"'{name}-seed*': give each recipe file its own name")
+            names[name] = recipe
+        if len(set(cfg.seeds)) != len(cfg.seeds):
+            raise ValueError(f"{path}: seeds {cfg.seeds} repeat a seed")
         return cfg
 
     def recipe_path(self, recipe: str) -> Path:
@@ -94,6 +118,30 @@ class ExperimentConfig:
         return Path(self.root) / self.name
 
 
+def _check_types(path, data: dict) -> None:
+    """One line naming the file and key of a value of the wrong type."""
+    def is_int(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    checks = {
+        "name": (lambda v: isinstance(v, str) and v and "/" not in v, "a folder name"),
+        "recipes": (lambda v: isinstance(v, list) and all(isinstance(r, str) for r in v), "a list of recipe names"),
+        "seeds": (lambda v: isinstance(v, list) and all(is_int(x) for x in v), "a list of integers"),
+        "overrides": (lambda v: isinstance(v, dict), "a mapping of LightningCLI arguments"),
+        "eval_episodes": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
+        "eval_seed": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
+        "references": (lambda v: isinstance(v, list) and all(isinstance(r, str) for r in v), "a list of names"),
+        "root": (lambda v: isinstance(v, str) and v, "a folder"),
+        "address": (lambda v: v is None or isinstance(v, str), "a Ray address"),
+        "cpus_per_trial": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
+        "max_retries": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
+    }
+    for key, value in data.items():
+        ok, want = checks[key]
+        if not ok(value):
+            raise ValueError(f"{path}: {key} must be {want}, got {value!r}")
+
+
 @dataclass(frozen=True)
 class Trial:
     recipe: str
@@ -102,6 +150,20 @@ class Trial:
     @property
     def name(self) -> str:
         return f"{Path(self.recipe).stem}-seed{self.seed}"
+
+
+def trial_fingerprint(cfg: ExperimentConfig, trial: Trial) -> dict:
+    """What decides a trial's result: a finished trial is reused only if this is unchanged."""
+    recipe = cfg.recipe_path(trial.recipe)
+    return {"recipe": str(recipe), "recipe_sha256": hashlib.sha256(recipe.read_bytes()).hexdigest(),
+            "seed": trial.seed, "overrides": {str(k): v for k, v in cfg.overrides.items()},
+            "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed}
+
+
+def _changes(before: dict | None, now: dict) -> list[str]:
+    if not isinstance(before, dict):
+        return ["(no configuration recorded)"]
+    return [f"{k}: {before.get(k)!r} -> {now[k]!r}" for k in now if before.get(k) != now[k]]
 
 
 def _trial_config(folder: Path, trial: Trial) -> dict:
@@ -116,7 +178,8 @@ def _trial_config(folder: Path, trial: Trial) -> dict:
              "init_args": {"save_dir": str(folder), "name": "csv", "version": 0}},
         ],
         "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
-                       "init_args": {"dirpath": str(folder / "checkpoints"), "save_last": True}}],
+                       "init_args": {"dirpath": str(folder / "checkpoints"), "save_last": True,
+                                     "enable_version_counter": False}}],
     }}
 
 
@@ -130,9 +193,15 @@ def _evaluate(cfg: ExperimentConfig, who: list[str], out: Path, what: str, env: 
 
 
 def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
-    """Train and evaluate one trial in subprocesses; raise on failure (Ray retries)."""
+    """Train and evaluate one trial in subprocesses; raise on failure (Ray retries).
+
+    Each attempt starts from an empty trial folder: an interrupted or failed attempt's
+    checkpoints, logs and evaluation never mix with this one's.
+    """
     folder = (cfg.folder / "trials" / trial.name).resolve()
-    folder.mkdir(parents=True, exist_ok=True)
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
     (folder / "trial.yaml").write_text(yaml.safe_dump(_trial_config(folder, trial)))
     args = [sys.executable, "-m", "gitsr.cli", "fit", "--config", str(cfg.recipe_path(trial.recipe)),
             "--config", str(folder / "trial.yaml"), f"--seed_everything={trial.seed}", f"--data.seed={trial.seed}"]
@@ -146,9 +215,12 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
     if proc.returncode != 0:
         tail = (folder / "fit.log").read_text()[-2000:]
         raise RuntimeError(f"trial {trial.name}: gitsr fit exited with {proc.returncode}:\n{tail}")
-    _evaluate(cfg, ["--checkpoint", str(folder / "checkpoints" / "last.ckpt")], folder / "eval.json",
-              f"trial {trial.name}", env=env)
-    done = {"trial": trial.name, "recipe": trial.recipe, "seed": trial.seed, "seconds": time.time() - start}
+    last = folder / "checkpoints" / "last.ckpt"
+    if not last.is_file():
+        raise RuntimeError(f"trial {trial.name}: gitsr fit exited 0 but wrote no {last}")
+    _evaluate(cfg, ["--checkpoint", str(last)], folder / "eval.json", f"trial {trial.name}", env=env)
+    done = {"trial": trial.name, "recipe": trial.recipe, "seed": trial.seed, "seconds": time.time() - start,
+            "config": trial_fingerprint(cfg, trial)}
     (folder / "done.json").write_text(json.dumps(done))
     return done
 
@@ -164,17 +236,39 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
     """Run every unfinished trial and reference on Ray; write and return ``summary.json``."""
     import ray
 
-    cfg.folder.mkdir(parents=True, exist_ok=True)
-    (cfg.folder / "experiment.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
     trials = [Trial(str(r), int(s)) for r in cfg.recipes for s in cfg.seeds]
     status: dict[str, dict] = {}
-    todo = []
+    todo, changed = [], []
     for t in trials:
-        if (cfg.folder / "trials" / t.name / "done.json").is_file():
-            status[t.name] = {"status": "skipped (finished before)"}
-        else:
+        done = cfg.folder / "trials" / t.name / "done.json"
+        if not done.is_file():
             todo.append(t)
-    refs = [p for p in cfg.references if not (cfg.folder / "reference" / f"{p}.json").is_file()]
+            continue
+        try:
+            before = json.loads(done.read_text()).get("config")
+        except (OSError, ValueError, AttributeError):
+            before = None
+        diff = _changes(before, trial_fingerprint(cfg, t))
+        if diff:
+            changed.append(f"{t.name} ({'; '.join(diff)})")
+        else:
+            status[t.name] = {"status": "skipped (finished before)"}
+    refs = []
+    for p in cfg.references:
+        out = cfg.folder / "reference" / f"{p}.json"
+        try:
+            ran = json.loads(out.read_text()) if out.is_file() else None
+        except (OSError, ValueError):
+            ran = None
+        if ran is None:
+            refs.append(p)
+        elif (ran.get("episodes"), ran.get("seed")) != (cfg.eval_episodes, cfg.eval_seed):
+            changed.append(f"reference/{p} (evaluated on {ran.get('episodes')} episodes from seed {ran.get('seed')})")
+    if changed:
+        raise ValueError(f"{cfg.folder} holds results of another configuration: {', '.join(changed)}. Give the "
+                         "experiment a new name, or delete those folders to re-run them")
+    cfg.folder.mkdir(parents=True, exist_ok=True)
+    (cfg.folder / "experiment.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
     if todo or refs:
         started = not ray.is_initialized()
         if started and cfg.address:

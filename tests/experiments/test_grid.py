@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 
 from gitsr.experiments import ExperimentConfig
@@ -37,13 +38,17 @@ def experiment(tmp_path_factory):
     smoke = yaml.safe_load((RECIPES.parent / "experiments" / "smoke.yaml").read_text())
     smoke.update(root=str(tmp / "runs"), recipes=smoke["recipes"] + [str(broken)])
     cfg = write(tmp / "smoke.yaml", smoke)
+    # an attempt at gitsr-seed0 that was interrupted: a stale checkpoint, no done.json
+    stale = tmp / "runs" / "smoke" / "trials" / "gitsr-seed0" / "checkpoints"
+    stale.mkdir(parents=True)
+    torch.save({"epoch": 99, "state_dict": {}}, stale / "last.ckpt")
     first = gitsr("experiment", "--config", str(cfg))
     second = gitsr("experiment", "--config", str(cfg))
-    return tmp / "runs" / "smoke", first, second
+    return tmp / "runs" / "smoke", first, second, cfg
 
 
 def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
-    folder, first, _ = experiment
+    folder, first, *_ = experiment
     assert first.returncode == 1  # some trial failed
     summary = json.loads((folder / "summary.json").read_text())
     # the second run rewrote the summary; the first run's statuses are in its stdout
@@ -60,7 +65,7 @@ def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
 
 
 def test_rerun_skips_finished_trials_and_retries_failed_ones(experiment):
-    folder, _, second = experiment
+    folder, _, second, _ = experiment
     statuses = json.loads((folder / "summary.json").read_text())["trials"]
     assert statuses["madqn-seed0"]["status"] == statuses["gitsr-seed0"]["status"] == "skipped (finished before)"
     assert statuses["broken-seed0"]["status"] == "failed"  # tried again, still broken
@@ -78,6 +83,59 @@ def test_report_writes_the_table_and_figures(experiment, tmp_path):
     assert rows[0].startswith("method,seeds,success rate") and len(rows) == 5
     for fig in ("fig6_training.png", "fig7_speed.png", "fig3_grid.png"):
         assert (tmp_path / fig).stat().st_size > 5000, fig
+
+
+def test_an_interrupted_trial_is_retrained_and_evaluates_its_own_model(experiment):
+    folder, *_ = experiment
+    checkpoints = folder / "trials" / "gitsr-seed0" / "checkpoints"
+    assert not list(checkpoints.glob("last-v*.ckpt"))  # no second last.ckpt beside the stale one
+    last = torch.load(checkpoints / "last.ckpt", weights_only=True)
+    assert last["epoch"] != 99 and last["state_dict"]  # the stale file was replaced by this attempt's
+    done = json.loads((folder / "trials" / "gitsr-seed0" / "done.json").read_text())
+    assert done["config"]["seed"] == 0 and done["config"]["overrides"]["trainer.max_epochs"] == 3
+
+
+def test_changed_settings_are_refused_not_skipped(experiment):
+    folder, _, _, cfg = experiment
+    before = (folder / "experiment.yaml").read_text()
+    data = yaml.safe_load(cfg.read_text())
+    data["overrides"]["trainer.max_epochs"] = 5
+    changed = write(cfg.with_name("changed.yaml"), data)
+    proc = gitsr("experiment", "--config", str(changed))
+    assert proc.returncode == 2 and "holds results of another configuration" in proc.stderr
+    assert "gitsr-seed0" in proc.stderr and "'trainer.max_epochs': 3" in proc.stderr
+    assert (folder / "experiment.yaml").read_text() == before  # it claims nothing new
+    data = yaml.safe_load(cfg.read_text())
+    data["eval_episodes"] = 4  # the references too were evaluated on other episodes
+    proc = gitsr("experiment", "--config", str(write(cfg.with_name("changed2.yaml"), data)))
+    assert proc.returncode == 2 and "reference/random" in proc.stderr
+
+
+def test_two_recipes_with_one_name_are_refused(tmp_path):
+    other = tmp_path / "alt" / "madqn.yaml"
+    other.parent.mkdir()
+    other.write_text((RECIPES / "madqn.yaml").read_text())
+    with pytest.raises(ValueError, match="would share the trial folders 'madqn-seed"):
+        ExperimentConfig.from_yaml(write(tmp_path / "a.yaml", {"name": "x", "recipes": ["madqn", str(other)]}))
+
+
+@pytest.mark.parametrize("text, match", [
+    ("name: x\nrecipes: [gitsr\n", "not valid YAML at line"),
+    ("- just\n- a list\n", "a mapping of keys"),
+    ("name: x\nrecipes: [gitsr]\nseeds: [zero]\n", "seeds must be a list of integers, got \\['zero'\\]"),
+    ("name: x\nrecipes: gitsr\n", "recipes must be a list"),
+    ("name: x\nrecipes: [gitsr]\neval_episodes: 0\n", "eval_episodes must be an integer >= 1"),
+    ("name: x\nrecipes: [gitsr]\noverrides: [1]\n", "overrides must be a mapping"),
+    ("name: x\nrecipes: [gitsr]\nseeds: [0, 0]\n", "repeat a seed"),
+])
+def test_malformed_experiment_files_are_one_line_before_any_folder(text, match, tmp_path):
+    path = tmp_path / "e.yaml"
+    path.write_text(text.replace("name: x", f"name: x\nroot: {tmp_path / 'runs'}"))
+    with pytest.raises(ValueError, match=match):
+        ExperimentConfig.from_yaml(path)
+    proc = gitsr("experiment", "--config", str(path))
+    assert proc.returncode == 2 and str(path) in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+    assert not (tmp_path / "runs").exists()
 
 
 def test_config_errors_are_named(tmp_path):
