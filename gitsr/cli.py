@@ -19,21 +19,33 @@ def run_dir(trainer) -> str:
     return os.path.join(logger.save_dir or trainer.default_root_dir, str(logger.name), version)
 
 
+def set_torch_threads(threads: int) -> None:
+    """torch's intra-op threads (and inter-op ones, while torch still allows it) for this process."""
+    import torch
+
+    torch.set_num_threads(threads)
+    try:
+        torch.set_num_interop_threads(threads)
+    except RuntimeError:  # only settable before the first parallel work
+        pass
+
+
 def lightning_cli(args: list[str] | None = None, run: bool = True):
     """LightningCLI over :class:`~gitsr.rl.MADQN` and :class:`~gitsr.rl.ReplayDataModule`.
 
-    Trainer defaults: 3000 epochs (= training episodes), gradient clipping at 10 and a checkpoint
-    every episode with ``last.ckpt``. The recipes log to W&B in offline mode under ``runs/``
+    Trainer defaults: 3000 epochs (= training episodes), gradient clipping at 10 and ``last.ckpt``
+    every 10 episodes and after the last (:class:`~gitsr.rl.checkpoint.EpisodeCheckpoint`). The recipes log to W&B in offline mode under ``runs/``
     (``wandb sync runs/wandb/offline-run-*`` uploads later). Each run's config is saved next to
     its checkpoints (``runs/gitsr/<run id>/`` for W&B), so runs never collide. ``run=False`` only
     builds the model, datamodule and trainer (no subcommand in ``args`` then).
     """
     from lightning.fabric.plugins import CheckpointIO
-    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.callbacks import ModelCheckpoint, ProgressBar
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
     from gitsr.rl import MADQN, ReplayDataModule
-    from gitsr.rl.checkpoint import AtomicCheckpointIO
+    from gitsr.rl.checkpoint import AtomicCheckpointIO, EpisodeCheckpoint
+    from gitsr.rl.progress import RunProgressBar
 
     class SaveRunConfig(SaveConfigCallback):
         """Saves the config into the run's own folder instead of the shared ``save_dir``."""
@@ -54,17 +66,34 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
             return {"fit": LightningCLI.subcommands()["fit"]}
 
         def instantiate_trainer(self, **kwargs):
-            # a checkpoint every episode with last.ckpt, unless checkpointing is off or configured by hand
+            # last.ckpt every 10 episodes and at the end, unless checkpointing is off or configured by hand
             trainer = self._get(self.config_init, "trainer", default={})
             callbacks = list(trainer.get("callbacks") or [])
             if trainer.get("enable_checkpointing") is not False and not any(
                     isinstance(c, ModelCheckpoint) for c in callbacks):
-                kwargs["callbacks"] = [*callbacks, ModelCheckpoint(save_last=True)]
+                kwargs["callbacks"] = [*callbacks, EpisodeCheckpoint()]
+            if trainer.get("enable_progress_bar") is not False and not any(
+                    isinstance(c, ProgressBar) for c in callbacks):
+                kwargs.setdefault("callbacks", list(callbacks)).append(RunProgressBar())  # one bar for the run
             plugins = trainer.get("plugins") or []
             plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
             if not any(isinstance(p, CheckpointIO) for p in plugins):
                 kwargs["plugins"] = [*plugins, AtomicCheckpointIO()]  # a killed run never leaves half a file
             return super().instantiate_trainer(**kwargs)
+
+        def add_arguments_to_parser(self, parser) -> None:
+            parser.add_argument(
+                "--torch_threads", type=int, default=1,
+                help="torch intra-op threads for acting and updates (default 1: on a few CPU cores a batch-32 "
+                     "update is no faster with 2, and with anything else busy every small op between SUMO "
+                     "steps waits for the pool; 0 keeps torch's own choice, one per core)")
+
+        def before_instantiate_classes(self) -> None:
+            threads = self._get(self.config, "torch_threads")
+            if threads is not None and threads < 0:
+                raise ValueError(f"torch_threads must be 0 (torch's choice) or positive, got {threads}")
+            if threads:
+                set_torch_threads(threads)
 
         def before_fit(self) -> None:
             # the env's arguments and the network's widths, checked before any run folder is made
@@ -137,6 +166,8 @@ def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     who.add_argument("--policy", choices=["random", "sumo"],
                      help="reference policy: uniform random actions, or SUMO's own models driving the CAVs")
     who.add_argument("--checkpoint", help="a checkpoint of 'gitsr fit': its greedy policy, on its env")
+    parser.add_argument("--torch-threads", type=int, default=1,
+                        help="torch threads for the policy's forward passes (default 1; 0: torch's own choice)")
 
 
 def _fit(argv: list[str] | None) -> None:
@@ -184,6 +215,11 @@ def main(argv: list[str] | None = None) -> None:
     rp.set_defaults(func=_report)
     args = parser.parse_args(argv)
     try:
+        threads = getattr(args, "torch_threads", 0)
+        if threads < 0:
+            raise ValueError(f"--torch-threads must be 0 (torch's choice) or positive, got {threads}")
+        if threads and args.checkpoint:  # reference policies never load torch
+            set_torch_threads(threads)
         args.func(args)
     except (ValueError, RuntimeError, FileNotFoundError, KeyError) as exc:
         print(f"gitsr {args.command}: error: {exc}", file=sys.stderr)

@@ -177,9 +177,8 @@ def _trial_config(folder: Path, trial: Trial) -> dict:
             {"class_path": "lightning.pytorch.loggers.CSVLogger",
              "init_args": {"save_dir": str(folder), "name": "csv", "version": 0}},
         ],
-        "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
-                       "init_args": {"dirpath": str(folder / "checkpoints"), "save_last": True,
-                                     "enable_version_counter": False}}],
+        "callbacks": [{"class_path": "gitsr.rl.checkpoint.EpisodeCheckpoint",
+                       "init_args": {"dirpath": str(folder / "checkpoints")}}],
     }}
 
 
@@ -204,7 +203,8 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
     folder.mkdir(parents=True)
     (folder / "trial.yaml").write_text(yaml.safe_dump(_trial_config(folder, trial)))
     args = [sys.executable, "-m", "gitsr.cli", "fit", "--config", str(cfg.recipe_path(trial.recipe)),
-            "--config", str(folder / "trial.yaml"), f"--seed_everything={trial.seed}", f"--data.seed={trial.seed}"]
+            "--config", str(folder / "trial.yaml"), f"--seed_everything={trial.seed}", f"--data.seed={trial.seed}",
+            f"--torch_threads={cfg.cpus_per_trial}"]
     args += [f"--{k}={v}" for k, v in cfg.overrides.items()]
     env = {**os.environ, "OMP_NUM_THREADS": str(cfg.cpus_per_trial)}
     start = time.time()

@@ -10,8 +10,9 @@ from typing import Any, Callable, Optional
 
 import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
+from lightning.pytorch.callbacks import ModelCheckpoint
 
-__all__ = ["AtomicCheckpointIO", "load_checkpoint", "load_module", "NotACheckpointError"]
+__all__ = ["AtomicCheckpointIO", "EpisodeCheckpoint", "load_checkpoint", "load_module", "NotACheckpointError"]
 
 
 class NotACheckpointError(ValueError):
@@ -119,3 +120,32 @@ def load_module(path: str | os.PathLike, map_location: str = "cpu"):
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise NotACheckpointError(f"{path}: its model could not be rebuilt: {reason[:300]}") from None
     return module, dict(data.get("datamodule_hyper_parameters") or {})
+
+
+class EpisodeCheckpoint(ModelCheckpoint):
+    """``last.ckpt`` every ``every_n_episodes`` training episodes and after the last one.
+
+    One file, rewritten in place (atomically, by :class:`AtomicCheckpointIO`): a per-episode
+    checkpoint plus Lightning's default top-k copy cost about a tenth of a GITSR run on two
+    CPU cores; every 10 episodes it is under 1%. A killed run resumes from at most
+    ``every_n_episodes - 1`` episodes back.
+
+    Args:
+        dirpath: folder of ``last.ckpt`` (default: the run's ``checkpoints/``, as ModelCheckpoint's).
+        every_n_episodes: (default ``10``).
+    """
+
+    def __init__(self, dirpath: str | None = None, every_n_episodes: int = 10) -> None:
+        if every_n_episodes < 1:
+            raise ValueError(f"every_n_episodes must be at least 1, got {every_n_episodes}")
+        super().__init__(dirpath=dirpath, save_last=True, save_top_k=0, enable_version_counter=False)
+        self.every_n_episodes = every_n_episodes
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        done = trainer.current_epoch + 1
+        if done % self.every_n_episodes == 0 or done >= (trainer.max_epochs or 0) or trainer.should_stop:
+            trainer.save_checkpoint(os.path.join(self.dirpath, f"{self.CHECKPOINT_NAME_LAST}{self.FILE_EXTENSION}"),
+                                    weights_only=False)  # the full training state, for resuming
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        pass  # no validation loop; saving is per episode only

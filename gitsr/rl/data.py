@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import gymnasium as gym
 import lightning as L
@@ -108,6 +108,7 @@ class ReplayDataModule(L.LightningDataModule):
         self.rng = np.random.default_rng(seed)  # exploration
         self.seed_rng = np.random.default_rng([seed, 1])  # episode seeds
         self.last_episode: dict[str, float] = {}
+        self.warmup_progress: Callable[[int, int], None] | None = None  # (done, total), e.g. a progress bar
 
     @property
     def epsilon(self) -> float:
@@ -160,6 +161,7 @@ class ReplayDataModule(L.LightningDataModule):
         """Fill the buffer to ``warmup_steps`` with uniformly random actions."""
         env, buffer = self.env, self.buffer
         target = min(self.warmup_steps, buffer.capacity)
+        report = self.warmup_progress if len(buffer) < target else None
         while len(buffer) < target:
             obs, _ = env.reset(seed=self.next_episode_seed())
             done = False
@@ -168,6 +170,10 @@ class ReplayDataModule(L.LightningDataModule):
                 next_obs, reward, terminated, truncated, _ = env.step(action)
                 buffer.add(obs, action, reward, next_obs, terminated)
                 obs, done = next_obs, terminated or truncated
+                if report is not None and len(buffer) % 250 == 0:
+                    report(len(buffer), target)
+        if report is not None:
+            report(target, target)
 
     def train_dataloader(self) -> DataLoader:
         # batch_size=None: the stream yields whole batches; num_workers=0: libsumo is one simulation per process

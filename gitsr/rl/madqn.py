@@ -83,6 +83,11 @@ class MADQN(L.LightningModule):
             action = np.where(explore, action, greedy)
         return action
 
+    def transfer_batch_to_device(self, batch: dict, device: torch.device, dataloader_idx: int) -> dict:
+        if device.type == "cpu":  # the sampled batch is already there: skip Lightning's walk over ~20 tensors
+            return batch
+        return super().transfer_batch_to_device(batch, device, dataloader_idx)
+
     def td_loss(self, batch: dict) -> Tensor:
         obs, next_obs = batch["obs"], batch["next_obs"]
         q = self.q_network(obs).gather(-1, batch["action"].unsqueeze(-1)).squeeze(-1)  # (B, C)
