@@ -197,10 +197,11 @@ def main(argv: list[str] | None = None) -> None:
     ev.add_argument("--per-episode", action="store_true", help="also list every episode's metrics")
     ev.add_argument("--output", help="also write the JSON to this file")
     ev.set_defaults(func=_evaluate)
-    rd = commands.add_parser("render", help="write a top-down GIF of one episode; prints its metrics as JSON")
+    rd = commands.add_parser("render", help="write a top-down video (GIF or MP4) of one episode; prints its metrics")
     _add_policy_arguments(rd)
     rd.add_argument("--seed", type=int, default=0)
-    rd.add_argument("--output", default="runs/episode.gif", help="the .gif to write (default runs/episode.gif)")
+    rd.add_argument("--output", default="runs/episode.gif",
+                    help="the .gif or .mp4 to write (default runs/episode.gif)")
     rd.add_argument("--wandb", action="store_true",
                     help="also log the video to W&B (offline): into the checkpoint's own run when it has one")
     rd.set_defaults(func=_render)

@@ -7,7 +7,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 __all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "run_episodes", "summarize", "resolve_policy", "evaluate",
-           "render_episode", "log_video_to_wandb", "check_output", "METRICS"]
+           "render_episode", "write_video", "log_video_to_wandb", "check_output", "METRICS"]
 
 METRICS = ("success_rate", "collisions", "mean_speed", "return")
 
@@ -147,19 +147,20 @@ def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes:
 
 
 def render_episode(output: str, policy: str | None = None, checkpoint: str | None = None, seed: int = 0) -> dict:
-    """Play one episode on seed ``seed`` and write its top-down view as an animated GIF.
+    """Play one episode on seed ``seed`` and write its top-down view as an animated GIF or an MP4.
 
-    The GIF has one frame for the start and one per step, at the simulation's pace.
-    Returns the episode's metrics with ``steps`` and ``frames``.
+    The video has one frame for the start and one per step, at the simulation's pace; the
+    format follows the suffix (``.gif``, or ``.mp4``: H.264 through the ffmpeg that
+    ``imageio-ffmpeg`` bundles). Returns the episode's metrics with ``steps`` and ``frames``.
     """
     from pathlib import Path
 
     import gymnasium as gym
-    from PIL import Image
 
     check_output(output)
-    if Path(output).suffix.lower() != ".gif":
-        raise ValueError(f"render writes animated GIFs: give an output path ending in .gif, not {output!r}")
+    if Path(output).suffix.lower() not in VIDEO_FORMATS:
+        raise ValueError(f"render writes {' or '.join(VIDEO_FORMATS)} videos: give an output path ending in one, "
+                         f"not {output!r}")
     _check_seeds(seed, 1)
     name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint)
     env = gym.make(env_id, **env_kwargs, render_mode="rgb_array")
@@ -177,11 +178,40 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
         fps = env.metadata.get("render_fps", 2)
     finally:
         env.close()
-    Path(output).parent.mkdir(parents=True, exist_ok=True)
-    images = [Image.fromarray(f) for f in frames]
-    images[0].save(output, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0)
+    write_video(output, frames, fps)
     return {"policy": name, "seed": seed, "output": str(output), "steps": steps, "frames": len(frames),
             "metrics": info["metrics"]}
+
+
+VIDEO_FORMATS = (".gif", ".mp4")
+
+
+def write_video(output: str, frames: list[np.ndarray], fps: float) -> None:
+    """Frames ``(H, W, 3)`` uint8 as an animated GIF or an H.264 MP4, by ``output``'s suffix."""
+    from pathlib import Path
+
+    path = Path(output)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".gif":
+        from PIL import Image
+
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0)
+        return
+    import imageio_ffmpeg
+
+    h, w = frames[0].shape[:2]
+    H, W = h + h % 2, w + w % 2  # yuv420p needs even sides: pad by one row / column
+    writer = imageio_ffmpeg.write_frames(str(path), (W, H), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+                                         macro_block_size=1, ffmpeg_log_level="error")
+    writer.send(None)
+    try:
+        for f in frames:
+            if (h, w) != (H, W):
+                f = np.pad(f, ((0, H - h), (0, W - w), (0, 0)), mode="edge")
+            writer.send(np.ascontiguousarray(f))
+    finally:
+        writer.close()
 
 
 def log_video_to_wandb(video: str, checkpoint: str | None = None, save_dir: str = "runs", project: str = "gitsr",
@@ -203,7 +233,8 @@ def log_video_to_wandb(video: str, checkpoint: str | None = None, save_dir: str 
     run = wandb.init(project=project, dir=save_dir, mode="offline", id=run_id, resume="allow" if run_id else None,
                      job_type="render")
     try:
-        run.log({"episode_video": wandb.Video(video, caption=caption, format="gif")})
+        fmt = Path(video).suffix.lower().lstrip(".")
+        run.log({"episode_video": wandb.Video(video, caption=caption, format=fmt)})
         return run.dir.rsplit("/files", 1)[0]
     finally:
         run.finish()

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 ENV_ID = "gitsr/HighwayOffRamp-v0"
 
-__all__ = ["ENV_ID", "HighwayOffRampEnv", "Departure", "CavStatus", "register_envs"]
+__all__ = ["ENV_ID", "HighwayOffRampEnv", "Departure", "CavStatus", "CavParallelEnv", "HighwayOffRampParallelEnv",
+           "register_envs"]
 
 
 def register_envs() -> None:
@@ -28,4 +29,8 @@ def __getattr__(name: str):
         from gitsr.envs import highway_offramp
 
         return getattr(highway_offramp, name)
+    if name in ("CavParallelEnv", "HighwayOffRampParallelEnv"):
+        from gitsr.envs import parallel
+
+        return getattr(parallel, name)
     raise AttributeError(f"module 'gitsr.envs' has no attribute {name!r}")

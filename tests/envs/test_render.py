@@ -57,8 +57,45 @@ def test_gitsr_render_writes_one_frame_per_step(tmp_path):
         assert gif.n_frames == result["frames"] == result["steps"] + 1 > 1
     assert out.stat().st_size > 1000
     bad = subprocess.run([sys.executable, "-m", "gitsr.cli", "render", "--policy", "random", "--output",
-                          str(tmp_path / "ep.mp4")], capture_output=True, text=True, timeout=300)
-    assert bad.returncode == 2 and ".gif" in bad.stderr
+                          str(tmp_path / "ep.avi")], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and ".gif or .mp4" in bad.stderr
+
+
+def test_gitsr_render_writes_an_mp4_with_one_frame_per_step(tmp_path):
+    import imageio_ffmpeg
+
+    out = tmp_path / "ep.mp4"
+    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "render", "--policy", "random", "--seed", "2",
+                           "--output", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    reader = imageio_ffmpeg.read_frames(str(out))
+    meta = reader.__next__()
+    frames = [np.frombuffer(f, np.uint8) for f in reader]
+    assert meta["codec"] == "h264" and meta["fps"] == 2.0
+    assert len(frames) == result["frames"] == result["steps"] + 1 > 1
+    w, h = meta["size"]
+    assert w % 2 == 0 and h % 2 == 0 and frames[0].size == w * h * 3
+    assert frames[0].reshape(h, w, 3).std() > 5  # a picture (road, vehicles), not a blank frame
+
+
+def test_write_video_pads_odd_frames_and_keeps_their_content(tmp_path):
+    import imageio_ffmpeg
+
+    from gitsr.evaluation import write_video
+
+    rng = np.random.default_rng(0)
+    frames = [np.kron(rng.integers(0, 255, (5, 7, 3)), np.ones((10, 10, 1))).astype(np.uint8)[:49, :69]
+              for _ in range(4)]
+    write_video(str(tmp_path / "v.mp4"), frames, fps=2)
+    reader = imageio_ffmpeg.read_frames(str(tmp_path / "v.mp4"))
+    meta = reader.__next__()
+    assert meta["size"] == (70, 50)
+    got = [np.frombuffer(f, np.uint8).reshape(50, 70, 3) for f in reader]
+    assert len(got) == 4
+    err = np.abs(got[2][:49, :69].astype(int) - frames[2]).mean()
+    assert err < 12  # lossy H.264 of 10-pixel blocks: close, and far from a wrong frame
+    assert np.abs(got[2][:49, :69].astype(int) - frames[1]).mean() > 4 * err
 
 
 def test_render_logs_the_video_to_an_offline_wandb_run(tmp_path):
@@ -72,3 +109,15 @@ def test_render_logs_the_video_to_an_offline_wandb_run(tmp_path):
         run = tmp_path / run
     videos = list(run.glob("files/media/videos/*.gif"))
     assert len(videos) == 1 and videos[0].stat().st_size == (tmp_path / "ep.gif").stat().st_size
+
+
+def test_render_logs_an_mp4_to_wandb(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "WANDB_MODE"}
+    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "render", "--policy", "sumo", "--seed", "1",
+                           "--output", "ep.mp4", "--wandb"], capture_output=True, text=True, timeout=300,
+                          cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    run = Path(json.loads(proc.stdout[proc.stdout.index("{"):])["wandb_run"])
+    run = run if run.is_absolute() else tmp_path / run
+    videos = list(run.glob("files/media/videos/*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size == (tmp_path / "ep.mp4").stat().st_size

@@ -127,3 +127,20 @@ def test_the_exploit_would_run_under_a_plain_unpickle(tmp_path):
     torch.save({"hyper_parameters": {"q_network": _Exploit(marker)}}, path)
     torch.load(path, weights_only=False)
     assert marker.exists()
+
+
+def test_episode_checkpoint_cadence_includes_the_last_episode(tmp_path):
+    from types import SimpleNamespace
+
+    from gitsr.rl.checkpoint import EpisodeCheckpoint
+
+    saved = []
+    cb = EpisodeCheckpoint(dirpath=str(tmp_path), every_n_episodes=3)
+    trainer = SimpleNamespace(max_epochs=7, should_stop=False,
+                              save_checkpoint=lambda path, weights_only: saved.append((trainer.current_epoch, path)))
+    for epoch in range(7):
+        trainer.current_epoch = epoch
+        cb.on_train_epoch_end(trainer, None)
+    assert [e + 1 for e, _ in saved] == [3, 6, 7] and {p for _, p in saved} == {str(tmp_path / "last.ckpt")}
+    with pytest.raises(ValueError, match="every_n_episodes"):
+        EpisodeCheckpoint(every_n_episodes=0)

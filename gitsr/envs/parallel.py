@@ -1,0 +1,141 @@
+"""PettingZoo ``ParallelEnv`` views of the gitsr task envs: one agent per CAV."""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from gitsr.envs.highway_offramp import CavStatus, HighwayOffRampEnv
+
+__all__ = ["CavParallelEnv", "HighwayOffRampParallelEnv", "PER_AGENT_KEYS"]
+
+#: observation keys with one row per CAV (the agent gets its own row); the others are shared
+PER_AGENT_KEYS = ("agent_grid", "scene_ego")
+
+_KEEP = 4  # keep lane, keep speed: the filler for CAVs that are not agents (any action is ignored there)
+
+
+class CavParallelEnv(ParallelEnv):
+    """A gitsr task env (one ``MultiDiscrete`` action per CAV) as a PettingZoo ``ParallelEnv``.
+
+    **Agents** ``"cav0" .. "cav{n-1}"`` (``possible_agents``, fixed). ``agents`` holds the CAVs
+    still in the episode: those not yet departed or on the road. A CAV that exits by its ramp,
+    collides or leaves by the road's end is *terminated* in that step and leaves ``agents``;
+    at the time limit every remaining agent is *truncated*. CAVs absent from a hand-made
+    scenario are never agents.
+
+    **Observation** of agent ``i``: a ``Dict`` with its own rows of the per-CAV arrays
+    (``agent_grid`` ``(n_lanes, grid_cells)``, ``scene_ego`` ``(2,)``), every shared array of
+    the env (``scene_grid``, ``features``, ``adjacency``, ``vehicle_mask``, ``cav_mask``,
+    ``agent_mask``) and ``agent_index`` = ``i``, its slot in ``features``/``adjacency``.
+
+    **Action** ``Discrete(9)``, the env's per-CAV action. ``step`` needs an action for every
+    agent in ``agents`` and refuses others.
+
+    **Reward**: the env's reward is a team reward (speed, collisions and intention summed
+    over all CAVs); every agent in the step gets it. Its terms are in each agent's info.
+
+    **Infos** per agent: ``status`` (a :class:`~gitsr.envs.CavStatus` code), ``reward_speed``,
+    ``reward_collision``, ``reward_intention``; at the episode's end also ``metrics``.
+
+    Args:
+        env: the gymnasium env (e.g. a :class:`~gitsr.envs.HighwayOffRampEnv`).
+    """
+
+    metadata = {"name": "gitsr_cavs_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
+
+    def __init__(self, env: gym.Env) -> None:
+        self.env = env
+        self.render_mode = getattr(env, "render_mode", None)
+        n = int(env.action_space.shape[0])
+        self.possible_agents = [f"cav{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        shared = {k: s for k, s in env.observation_space.spaces.items() if k not in PER_AGENT_KEYS}
+        self._observation_spaces = {}
+        for i, agent in enumerate(self.possible_agents):
+            own = {k: spaces.Box(env.observation_space[k].low[i], env.observation_space[k].high[i],
+                                 dtype=env.observation_space[k].dtype)
+                   for k in PER_AGENT_KEYS if k in env.observation_space.spaces}
+            self._observation_spaces[agent] = spaces.Dict({**own, **shared, "agent_index": spaces.Discrete(n)})
+        self._action_spaces = {a: spaces.Discrete(int(env.action_space.nvec[i]))
+                               for i, a in enumerate(self.possible_agents)}
+
+    def observation_space(self, agent: str) -> spaces.Dict:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self._action_spaces[agent]
+
+    def _split(self, obs: dict[str, np.ndarray], agents) -> dict[str, dict]:
+        out = {}
+        for agent in agents:
+            i = self._index[agent]
+            view = {k: (v[i].copy() if k in PER_AGENT_KEYS else v.copy()) for k, v in obs.items()}
+            view["agent_index"] = i
+            out[agent] = view
+        return out
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        known = {k: options.pop(k) for k in ("departures",) if k in options}
+        if options:
+            gym.logger.warn(f"{type(self).__name__}.reset: options {sorted(options)} are not the env's and are not "
+                            "used; known: ['departures']")
+        obs, info = self.env.reset(seed=seed, options=known or None)
+        status = info["cav_status"]
+        self.agents = [a for a in self.possible_agents if status[self._index[a]] <= CavStatus.DRIVING]
+        return self._split(obs, self.agents), {a: {"status": int(status[self._index[a]])} for a in self.agents}
+
+    def step(self, actions: dict[str, int]):
+        unknown = sorted(set(actions) - set(self.agents))
+        missing = sorted(set(self.agents) - set(actions))
+        if unknown or missing:
+            raise ValueError(f"step needs one action for each agent in env.agents {self.agents}; "
+                             f"missing {missing}, not agents now {unknown}")
+        joint = np.full(len(self.possible_agents), _KEEP, np.int64)
+        for agent, a in actions.items():
+            value, n = np.asarray(a), self._action_spaces[agent].n
+            if value.shape != () or value.dtype.kind not in "iu" or not 0 <= int(value) < n:
+                raise ValueError(f"action of {agent} must be an integer in 0..{n - 1}, got {a!r}")
+            joint[self._index[agent]] = int(value)
+        obs, reward, terminated, truncated, info = self.env.step(joint)
+        status = info["cav_status"]
+        agents = self.agents
+        done = {a: bool(status[self._index[a]] >= CavStatus.EXITED) for a in agents}
+        terminations = {a: done[a] or terminated for a in agents}
+        truncations = {a: truncated and not done[a] for a in agents}
+        rewards = {a: float(reward) for a in agents}
+        terms = {k: info[k] for k in ("reward_speed", "reward_collision", "reward_intention") if k in info}
+        infos = {a: {"status": int(status[self._index[a]]), **terms} for a in agents}
+        if "metrics" in info:
+            for a in agents:
+                infos[a]["metrics"] = dict(info["metrics"])
+        observations = self._split(obs, agents)
+        self.agents = [a for a in agents if not (terminations[a] or truncations[a])]
+        return observations, rewards, terminations, truncations, infos
+
+    def render(self):
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class HighwayOffRampParallelEnv(CavParallelEnv):
+    """The off-ramp task (:class:`~gitsr.envs.HighwayOffRampEnv`, same arguments and defaults)
+    as a PettingZoo ``ParallelEnv``; see :class:`CavParallelEnv` for agents, observations,
+    rewards and episode ends."""
+
+    metadata = {**CavParallelEnv.metadata, "name": "gitsr_highway_offramp_v0"}
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(HighwayOffRampEnv(**kwargs))
+
+
+HighwayOffRampParallelEnv.__init__.__signature__ = inspect.signature(HighwayOffRampEnv.__init__)
