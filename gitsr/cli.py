@@ -39,6 +39,8 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
     its checkpoints (``runs/gitsr/<run id>/`` for W&B), so runs never collide. ``run=False`` only
     builds the model, datamodule and trainer (no subcommand in ``args`` then).
     """
+    import warnings
+
     from lightning.fabric.plugins import CheckpointIO
     from lightning.pytorch.callbacks import ModelCheckpoint, ProgressBar
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
@@ -46,6 +48,9 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
     from gitsr.rl import MADQN, ReplayDataModule
     from gitsr.rl.checkpoint import AtomicCheckpointIO, EpisodeCheckpoint
     from gitsr.rl.progress import RunProgressBar
+
+    # MADQN moves its own batches (one copy for a whole batch): Lightning's note that it does is no news
+    warnings.filterwarnings("ignore", message="You have overridden `transfer_batch_to_device`")
 
     class SaveRunConfig(SaveConfigCallback):
         """Saves the config into the run's own folder instead of the shared ``save_dir``."""

@@ -132,3 +132,16 @@ def test_project_checkpoints_load_without_unpickling_code(first_run):
 
     module, data = load_module(first_run / "checkpoints" / "last.ckpt")
     assert data["env_id"] == "gitsr/HighwayOffRamp-v0" and module.obs_keys
+
+
+def test_num_envs_runs_are_reproducible_and_keep_the_update_ratio(tmp_path):
+    a = fit(tmp_path / "a", "--data.num_envs=2", episodes=4)
+    b = fit(tmp_path / "b", "--data.num_envs=2", episodes=4)
+    losses = column(metrics(a), "train/loss")
+    assert losses and losses == column(metrics(b), "train/loss")
+    rows = metrics(a)
+    assert len(column(rows, "episode/return")) == 4  # one logged episode per epoch, as with one env
+    state = torch.load(a / "checkpoints" / "last.ckpt", weights_only=True)
+    env_steps, every = state["ReplayDataModule"]["env_steps"], 2  # quick.yaml: train_every 2
+    assert state["global_step"] == env_steps // every  # one update per train_every transitions of any env
+    assert state["ReplayDataModule"]["episodes"] == 4

@@ -24,6 +24,12 @@ class EpisodeStream(IterableDataset):
     Lightning takes one pass over it as one epoch, so an epoch is one episode and
     ``trainer.max_epochs`` counts training episodes. A batch is yielded every
     ``train_every`` env steps (one update each).
+
+    With ``num_envs > 1`` the envs run in worker processes, stepped in lockstep with one
+    batched forward for all of them; their episodes overlap, so an epoch ends when the next
+    episode (in the order they end, envs in index order within a step) is over, and an
+    episode that ended in the same step as another is the whole of the next epoch. Every
+    transition counts as one env step for ``train_every`` and epsilon, as with one env.
     """
 
     def __init__(self, datamodule: "ReplayDataModule") -> None:
@@ -32,6 +38,9 @@ class EpisodeStream(IterableDataset):
     def __iter__(self) -> Iterator[dict]:
         dm = self.dm
         dm.warm_up()
+        if dm.num_envs > 1:
+            yield from self._iter_workers()
+            return
         module = dm.trainer.lightning_module
         env, buffer = dm.env, dm.buffer
         obs, _ = env.reset(seed=dm.next_episode_seed())
@@ -52,6 +61,41 @@ class EpisodeStream(IterableDataset):
         dm.last_episode = dict(info["metrics"], epsilon=epsilon, episode_steps=float(steps),
                                env_steps=float(dm.env_steps),
                                env_steps_per_s=steps / max(time.perf_counter() - start, 1e-9))
+
+    def _iter_workers(self) -> Iterator[dict]:
+        dm = self.dm
+        if not dm.finished:
+            module = dm.trainer.lightning_module
+            workers, buffer, obs, steps = dm.workers, dm.buffer, dm.worker_obs, dm.worker_steps
+            start_steps, start = dm.env_steps, time.perf_counter()
+            while not dm.finished:
+                epsilon = dm.epsilon
+                stacked = {k: np.stack([o[k] for o in obs]) for k in obs[0]}
+                actions = module.act_batch(stacked, epsilon, dm.rng)
+                updates = 0
+                for i, result in enumerate(workers.step(actions)):
+                    if result is None:  # the worker died and was restarted: its episode is lost
+                        obs[i], _ = workers.reset(i, dm.next_episode_seed())
+                        steps[i] = 0
+                        continue
+                    next_obs, reward, terminated, truncated, info = result
+                    buffer.add(obs[i], actions[i], reward, next_obs, terminated)
+                    dm.env_steps += 1
+                    steps[i] += 1
+                    updates += dm.env_steps % dm.train_every == 0
+                    if terminated or truncated:
+                        dm.finished.append(dict(info["metrics"], epsilon=epsilon, episode_steps=float(steps[i]),
+                                                env_steps=float(dm.env_steps)))
+                        next_obs, _ = workers.reset(i, dm.next_episode_seed())
+                        steps[i] = 0
+                    obs[i] = next_obs
+                for _ in range(updates):
+                    yield buffer.sample(dm.batch_size)
+            rate = (dm.env_steps - start_steps) / max(time.perf_counter() - start, 1e-9)
+            for episode in dm.finished:
+                episode["env_steps_per_s"] = rate  # of all envs together, over the epoch
+        dm.episodes += 1
+        dm.last_episode = dm.finished.pop(0)
 
 
 class ReplayDataModule(L.LightningDataModule):
@@ -78,16 +122,22 @@ class ReplayDataModule(L.LightningDataModule):
         epsilon_end: (default ``0.001``).
         epsilon_decay_steps: (default ``40000``).
         train_every: env steps per update (default ``1``).
+        num_envs: envs collecting experience (default ``1``: in this process). With more, each
+            runs in its own worker process (libsumo: one simulation per process), all are
+            stepped together and acted for in one batched forward; updates per env step, the
+            epsilon schedule and the episode seeds are as with one env, and a run is
+            reproducible for a given ``num_envs``. A worker that dies is restarted (with a
+            warning); its episode is lost.
         seed: seeds the episodes (drawn in ``[2**30, 2**31)``), exploration and sampling.
     """
 
     def __init__(self, env_id: str = "gitsr/HighwayOffRamp-v0", env_kwargs: dict[str, Any] | None = None,
                  batch_size: int = 32, buffer_size: int = 1_000_000, warmup_steps: int = 20_000,
                  epsilon_start: float = 0.99, epsilon_end: float = 0.001, epsilon_decay_steps: int = 40_000,
-                 train_every: int = 1, seed: int = 0) -> None:
+                 train_every: int = 1, num_envs: int = 1, seed: int = 0) -> None:
         super().__init__()
         for name, value in (("batch_size", batch_size), ("buffer_size", buffer_size), ("train_every", train_every),
-                            ("epsilon_decay_steps", epsilon_decay_steps)):
+                            ("epsilon_decay_steps", epsilon_decay_steps), ("num_envs", num_envs)):
             if value < 1:
                 raise ValueError(f"{name} must be at least 1, got {value}")
         if buffer_size < batch_size:
@@ -100,8 +150,12 @@ class ReplayDataModule(L.LightningDataModule):
         self.env_id, self.env_kwargs = env_id, dict(env_kwargs or {})
         self.batch_size, self.buffer_size, self.warmup_steps = batch_size, buffer_size, warmup_steps
         self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps = epsilon_start, epsilon_end, epsilon_decay_steps
-        self.train_every, self.seed = train_every, seed
+        self.train_every, self.seed, self.num_envs = train_every, seed, num_envs
         self.env = None
+        self.workers = None  # EnvWorkers, with num_envs > 1
+        self.worker_obs: list[dict] = []
+        self.worker_steps: list[int] = []
+        self.finished: list[dict] = []  # episodes over and not yet an epoch's (num_envs > 1)
         self.buffer: ReplayBuffer | None = None
         self.env_steps = 0  # training env steps (not warm-up): the epsilon schedule's clock
         self.episodes = 0
@@ -152,6 +206,11 @@ class ReplayDataModule(L.LightningDataModule):
 
     def setup(self, stage: str) -> None:
         self.make_env()
+        if self.num_envs > 1 and self.workers is None:
+            from gitsr.rl.workers import EnvWorkers
+
+            self.env.close()  # spaces only: the workers run the simulations
+            self.workers = EnvWorkers(self.env_id, self.env_kwargs, self.num_envs)
         if self.buffer is None:
             keys = self.trainer.lightning_module.obs_keys
             self.buffer = ReplayBuffer(self.buffer_size, self.env.observation_space, keys,
@@ -159,6 +218,8 @@ class ReplayDataModule(L.LightningDataModule):
 
     def warm_up(self) -> None:
         """Fill the buffer to ``warmup_steps`` with uniformly random actions."""
+        if self.workers is not None:
+            return self._warm_up_workers()
         env, buffer = self.env, self.buffer
         target = min(self.warmup_steps, buffer.capacity)
         report = self.warmup_progress if len(buffer) < target else None
@@ -174,6 +235,33 @@ class ReplayDataModule(L.LightningDataModule):
                     report(len(buffer), target)
         if report is not None:
             report(target, target)
+
+    def _warm_up_workers(self) -> None:
+        """The same with every worker in lockstep; then every worker starts a training episode."""
+        if self.worker_obs:
+            return  # the training episodes are already under way
+        workers, buffer = self.workers, self.buffer
+        target = min(self.warmup_steps, buffer.capacity)
+        report = self.warmup_progress if len(buffer) < target else None
+        if len(buffer) < target:
+            obs = [workers.reset(i, self.next_episode_seed())[0] for i in range(workers.n)]
+            nvec = self.env.action_space.nvec
+            while len(buffer) < target:
+                actions = self.rng.integers(0, nvec, (workers.n, len(nvec)))
+                for i, result in enumerate(workers.step(actions)):
+                    if result is None:
+                        obs[i] = workers.reset(i, self.next_episode_seed())[0]
+                        continue
+                    next_obs, reward, terminated, truncated, _ = result
+                    if len(buffer) < target:
+                        buffer.add(obs[i], actions[i], reward, next_obs, terminated)
+                        if report is not None and len(buffer) % 250 == 0:
+                            report(len(buffer), target)
+                    obs[i] = workers.reset(i, self.next_episode_seed())[0] if terminated or truncated else next_obs
+        if report is not None:
+            report(target, target)
+        self.worker_obs = [workers.reset(i, self.next_episode_seed())[0] for i in range(workers.n)]
+        self.worker_steps = [0] * workers.n
 
     def train_dataloader(self) -> DataLoader:
         # batch_size=None: the stream yields whole batches; num_workers=0: libsumo is one simulation per process
@@ -192,3 +280,7 @@ class ReplayDataModule(L.LightningDataModule):
         if self.env is not None:
             self.env.close()
             self.env = None
+        if self.workers is not None:
+            self.workers.close()
+            self.workers = None
+            self.worker_obs, self.worker_steps, self.finished = [], [], []

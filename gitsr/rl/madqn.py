@@ -11,6 +11,8 @@ import torch.nn.functional as F
 from lightning.pytorch.cli import OptimizerCallable
 from torch import Tensor, nn
 
+from gitsr.rl.transfer import to_device
+
 __all__ = ["MADQN"]
 
 
@@ -73,20 +75,32 @@ class MADQN(L.LightningModule):
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator) -> np.ndarray:
         """Epsilon-greedy actions for one (unbatched) env observation, each CAV exploring on its own."""
-        n_agents = obs["agent_mask"].shape[0]
+        return self.act_batch({k: v[None] for k, v in obs.items()}, epsilon, rng)[0]
+
+    @torch.no_grad()
+    def act_batch(self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator) -> np.ndarray:
+        """Epsilon-greedy actions ``(N, n_agents)`` for ``N`` stacked observations, in one forward.
+
+        Every CAV of every env explores on its own with probability ``epsilon``; the draws are
+        ``rng.random((N, n_agents))`` then ``rng.integers(0, n_actions, (N, n_agents))``, so for
+        ``N = 1`` they are those of :meth:`act`.
+        """
+        shape = obs["agent_mask"].shape
         n_actions = self.q_network.n_actions
-        explore = rng.random(n_agents) < epsilon
-        action = rng.integers(0, n_actions, n_agents)
+        explore = rng.random(shape) < epsilon
+        action = rng.integers(0, n_actions, shape)
         if not explore.all():
-            batch = {k: torch.as_tensor(obs[k], device=self.device).unsqueeze(0) for k in self.obs_keys}
-            greedy = self.q_network(batch)[0].argmax(-1).cpu().numpy()
+            batch = {k: torch.as_tensor(obs[k]) for k in self.obs_keys}
+            if self.device.type != "cpu":
+                batch = to_device(batch, self.device)
+            greedy = self.q_network(batch).argmax(-1).cpu().numpy()
             action = np.where(explore, action, greedy)
         return action
 
     def transfer_batch_to_device(self, batch: dict, device: torch.device, dataloader_idx: int) -> dict:
         if device.type == "cpu":  # the sampled batch is already there: skip Lightning's walk over ~20 tensors
             return batch
-        return super().transfer_batch_to_device(batch, device, dataloader_idx)
+        return to_device(batch, device)  # one host-to-device copy, not one per tensor
 
     def td_loss(self, batch: dict) -> Tensor:
         obs, next_obs = batch["obs"], batch["next_obs"]

@@ -1,0 +1,183 @@
+"""Envs in worker processes: libsumo runs one simulation per process, so parallel envs need their own."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import traceback
+from typing import Any
+
+import numpy as np
+
+__all__ = ["EnvWorkers", "EnvWorkerError"]
+
+log = logging.getLogger(__name__)
+
+
+class EnvWorkerError(RuntimeError):
+    """An env raised inside its worker (the worker's traceback is in the message)."""
+
+
+def _serve(conn, env_id: str, env_kwargs: dict) -> None:
+    """The worker: builds its env (SUMO starts on the first reset) and answers reset/step/close."""
+    import gymnasium as gym
+
+    import gitsr  # noqa: F401  (registers the env ids)
+
+    env = None
+    try:
+        env = gym.make(env_id, **env_kwargs)
+        conn.send(("ok", None))
+        while True:
+            cmd, arg = conn.recv()
+            try:
+                if cmd == "reset":
+                    conn.send(("ok", env.reset(seed=arg)))
+                elif cmd == "step":
+                    conn.send(("ok", env.step(arg)))
+                elif cmd == "close":
+                    break
+                else:
+                    conn.send(("error", f"unknown command {cmd!r}"))
+            except Exception:
+                conn.send(("error", traceback.format_exc()))
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except Exception:
+        try:
+            conn.send(("error", traceback.format_exc()))
+        except Exception:
+            pass
+    finally:
+        if env is not None:
+            env.close()
+        conn.close()
+
+
+class EnvWorkers:
+    """``n`` envs of ``env_id``, each in a worker process, stepped in lockstep.
+
+    Workers are started with ``spawn`` (a fresh interpreter: no forked torch thread pools, no
+    inherited libsumo state). An exception inside an env is raised here as
+    :class:`EnvWorkerError` with the worker's traceback. A worker that dies (a SUMO crash, a
+    kill) or stops answering for ``timeout`` seconds is restarted with a warning, up to
+    ``max_restarts`` times in all; its episode is lost and a fresh one must be started with
+    :meth:`reset`.
+
+    Args:
+        env_id: a registered gymnasium id.
+        env_kwargs: the env's arguments.
+        n: number of workers.
+        timeout: seconds to wait for one answer (default ``300``).
+        max_restarts: restarts allowed over the workers' life (default ``10``).
+    """
+
+    def __init__(self, env_id: str, env_kwargs: dict[str, Any], n: int, timeout: float = 300.0,
+                 max_restarts: int = 10) -> None:
+        if n < 1:
+            raise ValueError(f"n must be at least 1, got {n}")
+        self.env_id, self.env_kwargs, self.n = env_id, dict(env_kwargs), n
+        self.timeout, self.max_restarts, self.restarts = timeout, max_restarts, 0
+        self._ctx = mp.get_context("spawn")
+        self._procs: list = [None] * n
+        self._conns: list = [None] * n
+        try:
+            for i in range(n):
+                self._start(i)
+            for i in range(n):
+                self._receive(i, restart=False)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, i: int) -> None:
+        parent, child = self._ctx.Pipe()
+        proc = self._ctx.Process(target=_serve, args=(child, self.env_id, self.env_kwargs), daemon=True,
+                                 name=f"gitsr-env-{i}")
+        proc.start()
+        child.close()
+        self._procs[i], self._conns[i] = proc, parent
+
+    @property
+    def pids(self) -> list[int]:
+        return [p.pid for p in self._procs]
+
+    def _receive(self, i: int, restart: bool = True):
+        """The answer of worker ``i``; ``None`` if it died (then restarted when ``restart``)."""
+        conn, proc = self._conns[i], self._procs[i]
+        try:
+            if not conn.poll(self.timeout):
+                raise TimeoutError(f"no answer in {self.timeout:.0f} s")
+            status, payload = conn.recv()
+        except (EOFError, OSError, TimeoutError) as exc:
+            proc.join(timeout=1)
+            why = f"exit code {proc.exitcode}" if proc.exitcode is not None else str(exc)
+            if not restart:
+                raise EnvWorkerError(f"env worker {i} ({self.env_id}) failed to start: {why}") from None
+            self._restart(i, why)
+            return None
+        if status == "error":
+            raise EnvWorkerError(f"env worker {i} ({self.env_id}) raised:\n{payload}")
+        return payload
+
+    def _restart(self, i: int, why: str) -> None:
+        self.restarts += 1
+        if self.restarts > self.max_restarts:
+            raise EnvWorkerError(f"env worker {i} ({self.env_id}) died ({why}); {self.max_restarts} restarts "
+                                 "used up, giving up")
+        log.warning("env worker %d (%s) died (%s): restarting it (restart %d of %d); its episode is lost",
+                    i, self.env_id, why, self.restarts, self.max_restarts)
+        proc = self._procs[i]
+        if proc.is_alive():
+            proc.kill()
+        proc.join(timeout=5)
+        self._conns[i].close()
+        self._start(i)
+        self._receive(i, restart=False)
+
+    def reset(self, i: int, seed: int) -> tuple[dict[str, np.ndarray], dict]:
+        """Start a new episode on worker ``i`` (restarting it first if it has died)."""
+        for _ in range(self.max_restarts + 1):
+            try:
+                self._conns[i].send(("reset", int(seed)))
+            except (OSError, ValueError):
+                self._restart(i, "its pipe is closed")
+                continue
+            result = self._receive(i)
+            if result is not None:
+                return result
+        raise EnvWorkerError(f"env worker {i} could not start an episode")
+
+    def step(self, actions: np.ndarray) -> list[tuple | None]:
+        """Step every worker with its row of ``actions``; ``None`` for a worker that died (restarted)."""
+        sent = []
+        for i in range(self.n):
+            try:
+                self._conns[i].send(("step", actions[i]))
+                sent.append(True)
+            except (OSError, ValueError):
+                sent.append(False)
+        results = []
+        for i in range(self.n):
+            if sent[i]:
+                results.append(self._receive(i))
+            else:
+                self._restart(i, "its pipe is closed")
+                results.append(None)
+        return results
+
+    def close(self) -> None:
+        for i, (proc, conn) in enumerate(zip(self._procs, self._conns)):
+            if conn is not None:
+                try:
+                    conn.send(("close", None))
+                except (OSError, ValueError):
+                    pass
+            if proc is not None:
+                proc.join(timeout=10)
+                if proc.is_alive():
+                    proc.kill()
+                    proc.join(timeout=5)
+            if conn is not None:
+                conn.close()
+        self._procs, self._conns = [None] * self.n, [None] * self.n
