@@ -38,6 +38,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/env_step.py
 	$(BIN)/python benchmarks/graph_layers.py
 	$(BIN)/python benchmarks/train_step.py
+	$(BIN)/python benchmarks/training_loop.py
+	$(BIN)/python benchmarks/scale.py
 
 clean:
 	rm -rf $(VENV) runs
