@@ -20,6 +20,8 @@ import subprocess
 import sys
 import time
 
+from _common import time_updates
+
 SIZES = [(4, 10, 400.0), (8, 20, 800.0), (16, 40, 1600.0), (32, 80, 3200.0)]
 
 
@@ -62,20 +64,10 @@ def one(n_cavs: int, n_hdvs: int, length: float, seconds: float = 4.0) -> dict:
         t0 = time.perf_counter()
         module.act(o, 0.0, rng)
         act.append(time.perf_counter() - t0)
-    opt = module.configure_optimizers()
-    upd = []
-    for _ in range(60):
-        b = buf.sample(32)
-        t0 = time.perf_counter()
-        loss = module.td_loss(b)
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(module.q_network.parameters(), 10.0)
-        opt.step()
-        upd.append(time.perf_counter() - t0)
+    update = time_updates(module, [buf.sample(32) for _ in range(60)])
     return {"n_cavs": n_cavs, "n_hdvs": n_hdvs, "road_m": length, "env_steps_per_s": env_rate,
             "env_step_ms": 1e3 / env_rate, "act_ms": 1e3 * statistics.median(act[10:]),
-            "update_ms": 1e3 * statistics.median(upd[10:])}
+            "update_ms": 1e3 * update}
 
 
 def main() -> None:

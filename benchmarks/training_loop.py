@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _common import time_updates
 
 RECIPE = Path(__file__).parents[1] / "recipes" / "gitsr.yaml"
 
@@ -95,18 +96,8 @@ def parts(cli, epsilon: float, n: int = 400) -> dict:
         module.act(o, epsilon, act_rng)
         act_times.append(time.perf_counter() - t0)
 
-    opt = module.configure_optimizers()
-    batches = [buf.sample(32) for _ in range(n)]
-    upd_times = []
-    for b in batches:
-        t0 = time.perf_counter()
-        loss = module.td_loss(b)
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(module.q_network.parameters(), 10.0)
-        opt.step()
-        upd_times.append(time.perf_counter() - t0)
-    return {"update_ms": 1e3 * statistics.median(upd_times[20:]), "act_ms": 1e3 * statistics.median(act_times[20:]),
+    update = time_updates(module, [buf.sample(32) for _ in range(n)], skip=20)
+    return {"update_ms": 1e3 * update, "act_ms": 1e3 * statistics.median(act_times[20:]),
             "env_step_ms": 1e3 * env_step}
 
 

@@ -5,35 +5,20 @@ import pytest
 from pettingzoo.test import parallel_api_test
 from pettingzoo.utils.env import ParallelEnv
 
-from gitsr.envs import CavStatus, Departure, HighwayOffRampParallelEnv
+from gitsr.envs import CavStatus, Departure
 
 
-@pytest.fixture
-def make_par(tmp_path_factory):
-    made = []
-
-    def make(**kwargs):
-        kwargs.setdefault("network_cache", tmp_path_factory.getbasetemp() / "networks")
-        env = HighwayOffRampParallelEnv(**kwargs)
-        made.append(env)
-        return env
-
-    yield make
-    for env in made:
-        env.close()
-
-
-def test_parallel_api_test_passes(make_par):
-    env = make_par()
+def test_parallel_api_test_passes(make_parallel_env):
+    env = make_parallel_env()
     assert isinstance(env, ParallelEnv)
     parallel_api_test(env, num_cycles=300)
 
 
-def test_same_seed_same_episode(make_par):
+def test_same_seed_same_episode(make_parallel_env):
     """PettingZoo's parallel_seed_test steps two envs at once, which libsumo cannot (one per process):
     the same check, one env after the other."""
     def episode():
-        env = make_par()
+        env = make_parallel_env()
         obs, infos = env.reset(seed=42)
         rng = np.random.default_rng(0)
         trace = [(obs, infos)]
@@ -56,8 +41,8 @@ def test_same_seed_same_episode(make_par):
                     assert dx[agent] == dy[agent]
 
 
-def test_agents_leave_as_their_cavs_exit_and_share_the_team_reward(make_par):
-    env = make_par(n_hdvs=2)
+def test_agents_leave_as_their_cavs_exit_and_share_the_team_reward(make_parallel_env):
+    env = make_parallel_env(n_hdvs=2)
     # CAV 0 in lane 0 just before ramp 1; CAV 2 far back; CAVs 1 and 3 are not in this scenario
     obs, infos = env.reset(options={"departures": [Departure("cav", 0, lane=0, x=230.0, speed=10.0),
                                                    Departure("cav", 2, lane=1, x=20.0)]})
@@ -79,8 +64,8 @@ def test_agents_leave_as_their_cavs_exit_and_share_the_team_reward(make_par):
         env.step({"cav2": 9})
 
 
-def test_truncation_ends_every_remaining_agent(make_par):
-    env = make_par(max_episode_steps=3)
+def test_truncation_ends_every_remaining_agent(make_parallel_env):
+    env = make_parallel_env(max_episode_steps=3)
     env.reset(seed=0)
     for _ in range(3):
         _, _, terms, truncs, infos = env.step({a: 4 for a in env.agents})

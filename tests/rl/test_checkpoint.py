@@ -1,7 +1,6 @@
 """Checkpoints: atomic writes that survive a kill, and reads that run no code from the file."""
 
 import os
-import pickle
 import signal
 import subprocess
 import sys
