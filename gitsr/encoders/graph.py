@@ -36,7 +36,8 @@ class GraphEncoder(nn.Module):
 
     Shapes:
         - **input (dense):** ``x`` ``(B, N, in_dim)``, ``adj`` ``(B, N, N)``, ``mask`` ``(B, N)``
-        - **output (dense):** ``(B, N, hidden_dim)``, zero on absent nodes
+        - **output (dense):** ``(B, N, hidden_dim)``, zero on absent nodes; absent nodes (``mask``
+          false) influence no present node, whatever ``adj`` and ``x`` hold for them
         - **input (sparse):** ``x`` ``(num_nodes, in_dim)``, ``edge_index`` ``(2, E)`` long,
           ``batch`` ``(num_nodes,)`` or ``None``
         - **output (sparse):** ``(num_nodes, hidden_dim)``
@@ -58,9 +59,14 @@ class GraphEncoder(nn.Module):
             return self._sparse(x, adj, mask)
         if x.shape[-1] != self.in_dim:
             raise ValueError(f"GraphEncoder(in_dim={self.in_dim}) got node features of {x.shape[-1]} values")
+        h, adj = x, adj.to(x.dtype)
         if mask is not None:
             mask = mask.bool()
-        h, adj = x, adj.to(x.dtype)
+            # PyG's dense layers mask only their output: cut absent nodes' edges and features too, so
+            # that an absent node has no influence on a present one whatever the adjacency holds
+            m = mask.to(x.dtype)
+            adj = adj * m.unsqueeze(-1) * m.unsqueeze(-2)
+            h = x * m.unsqueeze(-1)
         for conv in self.convs:
             h = self.activation(conv(h, adj, mask))
         return h if mask is None else h * mask.unsqueeze(-1)

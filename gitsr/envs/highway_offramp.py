@@ -492,6 +492,8 @@ class HighwayOffRampEnv(gym.Env):
                 raise ValueError(f"departure time must be non-negative, got {dep.time}")
             if dep.x is not None and not 0 <= dep.x < self.network.length:
                 raise ValueError(f"departure x={dep.x} is off the main road [0, {self.network.length})")
+            if dep.x is not None:
+                self.network.locate(dep.x)  # refuses a point inside a junction
             seen.add((dep.kind, dep.index))
             out.append(dep)
         if not any(dep.kind == "cav" for dep in out):

@@ -67,9 +67,17 @@ class RoadNetwork:
         return list(self.main_edges[from_edge:exit_number]) + [self.ramp_edges[exit_number - 1]]
 
     def locate(self, x: float) -> tuple[int, float]:
-        """(main edge index, position on that edge) of the point ``x`` of the main road."""
+        """(main edge index, position on that edge) of the point ``x`` of the main road.
+
+        Raises ``ValueError`` for a point off the road or inside a diverge junction, where no
+        vehicle can be placed."""
         if not 0.0 <= x <= self.length:
             raise ValueError(f"x={x} is off the main road [0, {self.length}]")
+        for k, (diverge, edge) in enumerate(zip(self.exits, self.main_edges[1:])):
+            if diverge <= x < self.edge_start[edge]:
+                raise ValueError(f"x={x} lies inside the diverge junction of exit {k + 1}, "
+                                 f"[{diverge:g}, {self.edge_start[edge]:.1f}); SUMO cannot place a vehicle there "
+                                 "(it would start at the junction's start instead)")
         for k, edge in reversed(list(enumerate(self.main_edges))):
             start = self.edge_start[edge]
             if x >= start:

@@ -78,3 +78,18 @@ def test_bad_input_is_named():
         enc(torch.randn(1, 4, 3), torch.ones(1, 4, 4))
     with pytest.raises(ValueError, match="positive"):
         GraphEncoder(in_dim=2, num_layers=0)
+
+
+@pytest.mark.parametrize("conv", [DenseGCNConv, DenseSAGEConv, lambda i, o: DenseGATConv(i, o, heads=2, concat=False)])
+def test_absent_nodes_have_no_influence_whatever_the_adjacency(conv):
+    torch.manual_seed(0)
+    enc = GraphEncoder(in_dim=2, hidden_dim=8, conv=conv)
+    x, adj, mask = tiny_graph()
+    linked = adj.clone()
+    linked[0, 3, :3] = linked[0, :3, 3] = 1.0  # the absent node 3 linked to every present one
+    out, out_linked = enc(x, adj, mask), enc(x, linked, mask)
+    torch.testing.assert_close(out_linked, out)
+    y = x.clone()
+    y[0, 3] = -40.0
+    torch.testing.assert_close(enc(y, linked, mask), out)
+    torch.testing.assert_close(enc(x[:, :3], adj[:, :3, :3], mask[:, :3]), out[:, :3])  # as if not there

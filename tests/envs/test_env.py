@@ -329,3 +329,17 @@ def test_output_sumo_args_are_passed_through(make_env, tmp_path):
 def test_non_integer_counts_and_empty_exits_are_refused(make_env, kwargs, match):
     with pytest.raises(ValueError, match=match):
         make_env(**kwargs)
+
+
+@pytest.mark.parametrize("x", [250.0, 259.0, 267.9, 370.0, 380.0])
+def test_a_departure_inside_a_diverge_junction_is_refused(make_env, x):
+    env = make_env()
+    with pytest.raises(ValueError, match="inside the diverge junction"):
+        env.reset(options={"departures": [Departure("cav", 0, lane=1, x=x)]})
+
+
+@pytest.mark.parametrize("x", [249.0, 269.0, 300.0, 389.0])
+def test_a_departure_next_to_a_junction_starts_where_asked(make_env, x):
+    env = make_env()
+    obs, _ = env.reset(options={"departures": [Departure("cav", 3, lane=1, x=x)]})
+    assert obs["features"][3, 0] * 400 == pytest.approx(x, abs=1e-3)  # inserted in the first step, not moved yet
