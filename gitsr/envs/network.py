@@ -10,22 +10,16 @@ lane 0 to take the ramp.
 from __future__ import annotations
 
 import os
-import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 from xml.sax.saxutils import quoteattr
 
+from gitsr.envs.sumo import cached_build, default_cache_root, netconvert, sumo_home, write_plain_xml  # noqa: F401
+
 __all__ = ["RoadNetwork", "build_network", "cached_network", "default_cache_root", "sumo_home"]
 
 _TOLERANCE = 0.01  # metres between a diverge and its nominal exit position
-
-
-def sumo_home() -> str:
-    """The SUMO installation of the ``eclipse-sumo`` wheel this package depends on."""
-    import sumo  # the eclipse-sumo wheel; importing it starts nothing
-
-    return sumo.SUMO_HOME
 
 
 @dataclass(frozen=True)
@@ -131,33 +125,7 @@ def _write_plain_xml(directory: Path, length: float, n_lanes: int, exits: Sequen
             for lane in range(n_lanes)
         ]
         connections.append(f'<connection from="main{k}" to="ramp{k + 1}" fromLane="0" toLane="0"/>')
-    for name, root, rows in (("net.nod.xml", "nodes", nodes), ("net.edg.xml", "edges", edges),
-                             ("net.con.xml", "connections", connections)):
-        (directory / name).write_text(f"<{root}>\n  " + "\n  ".join(rows) + f"\n</{root}>\n")
-
-
-def _netconvert(directory: Path) -> Path:
-    home = sumo_home()
-    binary = os.path.join(home, "bin", "netconvert")
-    out = directory / "net.net.xml"
-    cmd = [
-        binary,
-        "--node-files", str(directory / "net.nod.xml"),
-        "--edge-files", str(directory / "net.edg.xml"),
-        "--connection-files", str(directory / "net.con.xml"),
-        "--output-file", str(out),
-        "--offset.disable-normalization", "true",  # keep x = 0 at the road start
-        "--no-turnarounds", "true",
-        "--no-warnings", "true",
-    ]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60,
-                              env={**os.environ, "SUMO_HOME": home})
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        raise RuntimeError(f"netconvert could not run ({binary}): {exc}") from exc
-    if proc.returncode != 0:
-        raise RuntimeError(f"netconvert failed with exit code {proc.returncode}:\n{proc.stderr.strip()}")
-    return out
+    write_plain_xml(directory, nodes, edges, connections)
 
 
 def _read_lanes(net_file: Path, n_exits: int, n_lanes: int):
@@ -220,7 +188,7 @@ def build_network(
     # the junction shape pushes the diverge away from the node; shift the nodes until it sits on the exit
     for _ in range(5):
         _write_plain_xml(directory, length, n_lanes, exits, node_x, v_max, ramp_length)
-        net_file = _netconvert(directory)
+        net_file = netconvert(directory)
         main_edges, main_lane, ramp_lane, edge_start, diverges = _read_lanes(net_file, len(exits), n_lanes)
         errors = [d - x for d, x in zip(diverges, exits)]
         if max(abs(e) for e in errors) < _TOLERANCE:
@@ -258,99 +226,24 @@ def write_vtypes(path: str | os.PathLike, v_max: float, cav_exits: int) -> None:
     os.replace(tmp, path)  # atomic: another process never reads half a file
 
 
-def default_cache_root() -> Path:
-    """``$XDG_CACHE_HOME/gitsr/networks`` (or ``~/.cache/gitsr/networks``), where networks are cached.
-
-    Where that folder cannot be written (a read-only home, say), a folder in the system's
-    temporary directory is used instead, with a warning that names the variable to set.
-    """
-    import tempfile
-    import warnings
-
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    root = Path(base) / "gitsr" / "networks"
-    problem = _unwritable(root)
-    if problem is None:
-        return root
-    uid = os.getuid() if hasattr(os, "getuid") else "user"
-    fallback = Path(tempfile.gettempdir()) / f"gitsr-{uid}" / "networks"
-    if _unwritable(fallback) is not None:
-        raise RuntimeError(f"cannot cache road networks in {root} ({problem}) nor in {fallback}: set XDG_CACHE_HOME "
-                           "to a writable folder or pass network_cache=")
-    warnings.warn(f"cannot cache road networks in {root} ({problem}); using {fallback}. Set XDG_CACHE_HOME to a "
-                  "writable folder (or pass network_cache=) to keep them across reboots.", RuntimeWarning, stacklevel=2)
-    return fallback
-
-
-def _unwritable(folder: Path) -> str | None:
-    """Why ``folder`` cannot hold new files, or ``None`` if it can (tried, not guessed: root passes access())."""
-    import tempfile
-
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        tempfile.TemporaryFile(dir=folder).close()
-    except OSError as exc:
-        return f"{type(exc).__name__}: {exc.strerror or exc}"
-    return None
-
-
-def _read_cached(folder: Path) -> RoadNetwork | None:
-    """The network cached in ``folder``, or ``None`` if it is missing or damaged (e.g. a truncated file)."""
-    import json
-
-    try:
-        data = json.loads((folder / "network.json").read_text())
-        for name in ("exits", "main_edges", "ramp_edges"):
-            data[name] = tuple(data[name])
-        net = RoadNetwork(net_file=folder / "net.net.xml", **data)
-    except (OSError, ValueError, TypeError, KeyError):
-        return None
-    return net if net.net_file.is_file() else None
-
-
 def cached_network(cache_root: str | os.PathLike, **params) -> RoadNetwork:
     """:func:`build_network` once per geometry: reuse the build in ``cache_root`` when present.
 
-    The key is the geometry and the SUMO version, so a SUMO upgrade rebuilds. A build
-    is written to a private folder and renamed into place, so concurrent processes
-    never read a half-written network; a damaged cache entry is rebuilt.
+    The key is the geometry and the SUMO version, so a SUMO upgrade rebuilds; see
+    :func:`gitsr.envs.sumo.cached_build` (atomic, damaged entries rebuilt).
     """
-    import hashlib
-    import json
-    import shutil
-    import tempfile
-    from importlib.metadata import version
-
     params = {k: (list(map(float, v)) if k == "exits" else v) for k, v in sorted(params.items())}
-    key = hashlib.sha256(json.dumps([params, version("eclipse-sumo")]).encode()).hexdigest()[:16]
-    root = Path(cache_root)
-    folder = root / key
-    net = _read_cached(folder)
-    if net is not None:
+
+    def build(folder: Path) -> dict:
+        net = build_network(folder, **params)
+        return {k: v for k, v in vars(net).items() if k != "net_file"}
+
+    def load(folder: Path, data: dict) -> RoadNetwork:
+        for name in ("exits", "main_edges", "ramp_edges"):
+            data[name] = tuple(data[name])
+        net = RoadNetwork(net_file=folder / "net.net.xml", **data)
+        if not net.net_file.is_file():
+            raise OSError(f"{net.net_file} is missing")
         return net
-    problem = _unwritable(root)
-    if problem is not None:
-        raise RuntimeError(f"cannot build the road network into the cache folder {root} ({problem}): "
-                           "pass a writable network_cache")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root))
-    try:
-        net = build_network(tmp, **params)
-        fields = {k: v for k, v in vars(net).items() if k != "net_file"}
-        (tmp / "network.json").write_text(json.dumps(fields))
-        if folder.exists() and _read_cached(folder) is None:  # damaged: move it aside, then replace it
-            aside = root / f".{key}-broken-{os.getpid()}"
-            try:
-                folder.rename(aside)
-            except OSError:  # another process moved it first
-                pass
-            shutil.rmtree(aside, ignore_errors=True)
-        try:
-            tmp.rename(folder)
-        except OSError:  # another process got there first: use its build
-            pass
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    net = _read_cached(folder)
-    if net is None:
-        raise RuntimeError(f"the cached road network in {folder} is damaged and could not be replaced: delete the folder")
-    return net
+
+    return cached_build(cache_root, "", params, build, load)

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-__all__ = ["SceneGeometry", "VehicleState", "ObservationBuilder", "build_observation", "reward_terms", "n_features"]
+__all__ = ["SceneGeometry", "VehicleState", "ObservationBuilder", "SceneObservation", "build_observation",
+           "reward_terms", "n_features", "feature_names"]
 
 # A stopped vehicle still shows in a grid (0 would read as an empty cell).
 MIN_OCCUPIED = 0.01
@@ -25,6 +26,12 @@ MIN_OCCUPIED = 0.01
 def n_features(n_lanes: int) -> int:
     """Columns of the motion-feature matrix N: X, V, lane, type, headways ahead and behind per lane."""
     return 4 + 2 * n_lanes
+
+
+def feature_names(n_lanes: int) -> tuple[str, ...]:
+    """The names of the columns of N, in order."""
+    return ("x", "v", "lane", "type", *(f"ahead_lane{l}" for l in range(n_lanes)),
+            *(f"behind_lane{l}" for l in range(n_lanes)))
 
 
 @dataclass(frozen=True)
@@ -211,6 +218,49 @@ class ObservationBuilder:
         arrays = _observe_kernel(state.present, state.x, state.v, state.lane, state.length, state.vtype,
                                  *self._args)
         return dict(zip(self.KEYS, arrays))
+
+
+class SceneObservation:
+    """The observation of a scene: the arrays of a step, their ``gymnasium`` space, and their layout.
+
+    One object owns all three, so the space cannot drift from the arrays. Vehicle slots are
+    ``n_vehicles`` (the CAVs first); vehicle types are ``1 .. n_types`` (the CAV types), and
+    ``n_types + 1`` for HDVs. See :class:`ObservationBuilder` for what each key holds.
+
+    Args:
+        geo: the scene geometry (its ``n_lanes`` grid rows, ``n_cavs`` CAV slots).
+        n_vehicles: vehicle slots.
+        n_types: CAV types (the off-ramp task: one per exit).
+
+    Attributes:
+        space: the ``spaces.Dict`` of the arrays.
+        layout: ``keys``, ``n_vehicles``, ``n_cavs``, ``n_lanes``, ``grid_cells``, ``scene_cells``,
+            ``features`` (the column names of N), ``hdv_type``.
+    """
+
+    def __init__(self, geo: SceneGeometry, n_vehicles: int, n_types: int) -> None:
+        from gymnasium import spaces
+
+        L, V, C = geo.n_lanes, n_vehicles, geo.n_cavs
+        self.geometry, self._build = geo, ObservationBuilder(geo)
+        feat_high = np.ones(n_features(L), np.float32)
+        feat_high[2], feat_high[3] = L, n_types + 1
+        self.space = spaces.Dict({
+            "agent_grid": spaces.Box(0.0, 1.0, (C, L, geo.grid_cells), np.float32),
+            "scene_grid": spaces.Box(0.0, 1.0, (L, geo.scene_cells), np.float32),
+            "scene_ego": spaces.Box(0, np.array([[L - 1, geo.scene_cells - 1]] * C), (C, 2), np.int64),
+            "features": spaces.Box(0.0, np.tile(feat_high, (V, 1)), (V, n_features(L)), np.float32),
+            "adjacency": spaces.MultiBinary((V, V)),
+            "vehicle_mask": spaces.MultiBinary(V),
+            "cav_mask": spaces.MultiBinary(V),
+            "agent_mask": spaces.MultiBinary(C),
+        })
+        self.layout = {"keys": ObservationBuilder.KEYS, "n_vehicles": V, "n_cavs": C, "n_lanes": L,
+                       "grid_cells": geo.grid_cells, "scene_cells": geo.scene_cells,
+                       "features": feature_names(L), "hdv_type": n_types + 1}
+
+    def __call__(self, state: VehicleState) -> dict[str, np.ndarray]:
+        return self._build(state)
 
 
 def build_observation(state: VehicleState, geo: SceneGeometry) -> dict[str, np.ndarray]:

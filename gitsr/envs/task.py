@@ -1,0 +1,434 @@
+"""What every gitsr driving task shares: the gymnasium API over SUMO, with the task's rules as hooks.
+
+A task (one file, e.g. ``highway_offramp.py``) subclasses :class:`SumoTask` and gives its
+road, routes, random departures, where each vehicle may start, how its CAVs are steered, what
+ends a CAV (exit, failure), its reward terms and its render caption. Everything else is
+here: the libsumo session, loading and seeding, the CAVs' action semantics, collisions and
+arrivals, the one bulk state read per step, the observation, the reward as a weighted sum of
+named terms, the metrics, rendering, copies refused.
+"""
+
+from __future__ import annotations
+
+import os
+from enum import IntEnum
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from gitsr.envs.actions import LANE_CHANGE, N_ACTIONS, split
+from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
+from gitsr.envs.sumo import Departure, SumoSession
+
+__all__ = ["SumoTask", "CavStatus", "OWNED_SUMO_OPTIONS", "require_int"]
+
+# SUMO options the env sets itself (with their short forms): the metrics, the collision rules and the
+# scenario depend on them, so ``sumo_args`` may not change them
+OWNED_SUMO_OPTIONS = frozenset({
+    "--net-file", "-n", "--additional-files", "-a", "--route-files", "-r", "--configuration-file", "-c",
+    "--step-length", "--seed", "--random", "--begin", "-b", "--end", "-e",
+    "--collision.action", "--collision.mingap-factor", "--collision.check-junctions", "--time-to-teleport",
+})
+
+
+class CavStatus(IntEnum):
+    """Codes of ``info["cav_status"]``."""
+
+    PENDING = 0  #: not yet on the road
+    DRIVING = 1  #: on the road
+    EXITED = 2  #: reached its goal (its ramp, the road's end): success
+    COLLIDED = 3  #: removed after a collision
+    LEFT_END = 4  #: failed otherwise: drove off the road's end having missed its ramp, or could not merge
+    ABSENT = 5  #: not in this episode's hand-made scenario (not counted in the metrics)
+
+
+def require_int(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+
+
+class SumoTask(gym.Env):
+    """The shared machinery of a multi-CAV task on SUMO; see the module docstring.
+
+    The common arguments (each task's docstring gives them with its own): ``n_cavs``,
+    ``n_hdvs``, ``v_max``, ``step_length``, ``hdv_depart_speed``, ``cav_depart_speed``,
+    ``depart_window``, ``accel``, ``decel``, ``perception_range``, ``grid_cells``, ``w_speed``,
+    ``w_collision``, ``max_episode_steps``, ``cav_control``, ``sumo_args``, ``render_mode``.
+
+    A subclass sets, before calling :meth:`_setup`: ``self.network`` (with ``net_file``,
+    ``v_max``, ``length``), ``self._vtypes`` (the vehicle-type file), ``self.n_cav_types``,
+    ``self._cav_vtype`` (per CAV: its type code ``1..n_cav_types``), and the reward weights
+    ``self.reward_weights`` (term name -> weight; ``info["reward_<name>"]`` holds each term).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    # ------------------------------------------------------------------ set-up
+    def _common_args(self, n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
+                     accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells) -> None:
+        for name, value in (("n_cavs", n_cavs), ("n_hdvs", n_hdvs), ("grid_cells", grid_cells),
+                            ("max_episode_steps", max_episode_steps)):
+            require_int(name, value)
+        if n_cavs < 1:
+            raise ValueError(f"n_cavs must be at least 1, got {n_cavs}")
+        if n_hdvs < 0:
+            raise ValueError(f"n_hdvs must be non-negative, got {n_hdvs}")
+        if cav_control not in ("agent", "sumo"):
+            raise ValueError(f"cav_control must be 'agent' or 'sumo', got {cav_control!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} is not supported; supported: {self.metadata['render_modes']}")
+        for name, value in (("step_length", step_length), ("v_max", v_max), ("accel", accel), ("decel", decel),
+                            ("max_episode_steps", max_episode_steps)):
+            if value <= 0:
+                raise ValueError(f"{name} must be positive, got {value}")
+        if depart_window < 0:
+            raise ValueError(f"depart_window must be non-negative, got {depart_window}")
+        if isinstance(sumo_args, str):
+            raise ValueError(f"sumo_args must be a list of options, not one string: {sumo_args!r}")
+        owned = sorted({str(a).split("=", 1)[0] for a in sumo_args} & OWNED_SUMO_OPTIONS)
+        if owned:
+            raise ValueError(f"sumo_args may not set {owned}: the env sets these itself (its metrics, collision "
+                             "rules and scenario depend on them); use the env's own arguments (e.g. step_length)")
+        self.n_cavs, self.n_hdvs = int(n_cavs), int(n_hdvs)
+        self.n_vehicles = self.n_cavs + self.n_hdvs
+        self.step_length = float(step_length)
+        self.hdv_depart_speed, self.cav_depart_speed = float(hdv_depart_speed), float(cav_depart_speed)
+        self.depart_window = float(depart_window)
+        self.accel, self.decel = float(accel), float(decel)
+        self.max_episode_steps = int(max_episode_steps)
+        self.cav_control = cav_control
+        self.sumo_args = tuple(str(a) for a in sumo_args)
+        self.render_mode = render_mode
+        self._closed = False
+
+    def _setup(self, geometry: SceneGeometry) -> None:
+        """After the subclass has its road: the observation, the spaces, the slots."""
+        self.geometry = geometry
+        self.observation = SceneObservation(geometry, self.n_vehicles, self.n_cav_types)
+        self._observe = self.observation
+        self.observation_space = self.observation.space
+        self.action_space = spaces.MultiDiscrete(np.full(self.n_cavs, N_ACTIONS, np.int64))
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.step_length}
+        self._renderer = self._make_renderer() if self.render_mode == "rgb_array" else None
+        self._ids = [f"cav{i}" for i in range(self.n_cavs)] + [f"hdv{j}" for j in range(self.n_hdvs)]
+        self._slot = {vid: k for k, vid in enumerate(self._ids)}
+        self._vtype = np.array(list(self._cav_vtype) + [self.n_cav_types + 1] * self.n_hdvs, np.int64)
+        self._needs_reset = True
+
+    def __deepcopy__(self, memo):
+        raise TypeError(self._no_copy())
+
+    def __reduce_ex__(self, protocol):
+        raise TypeError(self._no_copy())
+
+    def _no_copy(self) -> str:
+        return (f"{type(self).__name__} cannot be copied or pickled: it drives this process's one libsumo "
+                "simulation, which a copy would share. Create another env from the same arguments in its own "
+                "process instead (e.g. gymnasium.vector.AsyncVectorEnv with a factory function).")
+
+    # ------------------------------------------------------------------ the task's hooks
+    def _draw_departures(self) -> list[Departure]:
+        raise NotImplementedError
+
+    def _check_departure(self, dep: Departure) -> None:
+        """Task-specific checks of a hand-made departure (its lane, its position)."""
+
+    def _add_routes(self) -> None:
+        raise NotImplementedError
+
+    def _add_vehicle(self, dep: Departure) -> None:
+        raise NotImplementedError
+
+    def _steer(self, i: int, vid: str, lane: int, edge: Any) -> None:
+        """After CAV ``i``'s action was applied: the task's routing (e.g. onto a ramp)."""
+
+    def _lane_edge(self, lane_id: str) -> Any:
+        """The road edge a lane id belongs to, or ``None`` inside a junction (no lane change there)."""
+        raise NotImplementedError
+
+    def _lane_row(self, k: int, vid: str, lane_id: str) -> int | None:
+        """The observation row of vehicle slot ``k`` on ``lane_id``, or ``None`` once it is done
+        (the hook then sets its status and removes it from the simulation)."""
+        raise NotImplementedError
+
+    def _n_lanes_at(self, edge: Any) -> int:
+        """Lanes a CAV may change among on ``edge``."""
+        return self.geometry.n_lanes
+
+    def _on_arrival(self, i: int) -> None:
+        """CAV ``i`` arrived (left SUMO by its route's end) while driving."""
+        self._status[i] = CavStatus.LEFT_END
+
+    def _reward_terms(self, n_collisions: int) -> dict[str, float]:
+        raise NotImplementedError
+
+    def _caption(self) -> str:
+        raise NotImplementedError
+
+    def _colour(self, k: int):
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ gymnasium API
+    def _sumo_options(self, seed: int) -> list[str]:
+        ours = {
+            "--net-file": str(self.network.net_file),
+            "--additional-files": str(self._vtypes),
+            "--step-length": repr(self.step_length),
+            "--seed": str(seed),
+            "--begin": "0",
+            "--collision.action": "remove",
+            "--collision.mingap-factor": "0",  # only physical contact counts
+            "--collision.check-junctions": "true",
+            "--time-to-teleport": "-1",  # a stuck vehicle stays stuck, it does not jump ahead
+            "--no-step-log": "true",
+            "--no-warnings": "true",
+        }
+        return [item for pair in ours.items() for item in pair] + list(self.sumo_args)
+
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        if self._closed:
+            raise RuntimeError("this env is closed; create a new one")
+        options = dict(options or {})
+        departures = options.pop("departures", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; known: ['departures']")
+        departures = self._draw_departures() if departures is None else self._check_departures(departures)
+        SumoSession.claim(self)
+        SumoSession.load(self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))))
+        self._needs_reset = True
+        self._add_routes()
+        for dep in departures:
+            self._add_vehicle(dep)
+
+        C = self.n_cavs
+        self._status = np.full(C, CavStatus.ABSENT, np.int64)
+        self._status[[d.index for d in departures if d.kind == "cav"]] = CavStatus.PENDING
+        self._reset_task()
+        self._lane_id = [""] * self.n_vehicles
+        self._state = VehicleState.empty(self.n_vehicles)
+        self._state.vtype[:] = self._vtype
+        self._y = np.zeros(self.n_vehicles)  # lateral position, for rendering only
+        self._crashes: list[tuple[float, float]] = []
+        self._t = 0
+        self._return = 0.0
+        self._collisions = 0
+        self._speed_sum = 0.0
+        self._cav_steps = 0
+        libsumo = _libsumo()
+        for _ in range(int(np.ceil((self.depart_window + 60.0) / self.step_length))):
+            libsumo.simulationStep()
+            self._after_sumo_step()
+            if (self._status == CavStatus.DRIVING).any():
+                break
+        else:
+            raise RuntimeError("no CAV could enter the road within the departure window + 60 s")
+        self._needs_reset = False
+        obs = self._observe(self._state)
+        return obs, {"cav_status": self._status.copy(), "time": libsumo.simulation.getTime()}
+
+    def _reset_task(self) -> None:
+        """Per-episode state of the task (after the vehicles are added)."""
+
+    def step(self, action) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step(): the episode is over or was never started")
+        action = self._check_action(action)
+        if self.cav_control == "agent":
+            self._apply(action)
+        libsumo = _libsumo()
+        libsumo.simulationStep()
+        n_collisions = self._after_sumo_step()
+        self._t += 1
+
+        state = self._state
+        terms = self._reward_terms(n_collisions)
+        reward = 0.0  # 0.0 + w1 t1 + w2 t2 + ... is w1 t1 + w2 t2 + ... to the last bit
+        for name, weight in self.reward_weights.items():
+            reward += weight * terms[name]
+        self._return += reward
+        n_present = int(np.count_nonzero(state.present[: self.n_cavs]))
+        self._speed_sum += terms["speed"] * self.network.v_max * n_present
+        self._cav_steps += n_present
+
+        terminated = bool(self._status.min() >= CavStatus.EXITED)  # every CAV done or absent
+        truncated = not terminated and self._t >= self.max_episode_steps
+        info = {**{f"reward_{name}": value for name, value in terms.items()},
+                "collisions": n_collisions, "cav_status": self._status.copy(),
+                "time": libsumo.simulation.getTime()}
+        if terminated or truncated:
+            self._needs_reset = True
+            info["metrics"] = self.episode_metrics()
+        return self._observe(state), float(reward), terminated, truncated, info
+
+    def episode_metrics(self) -> dict[str, float]:
+        """The paper's four metrics of the episode so far."""
+        return {
+            "success_rate": float(np.mean(self._status[self._status != CavStatus.ABSENT] == CavStatus.EXITED)),
+            "collisions": float(self._collisions),
+            "mean_speed": self._speed_sum / self._cav_steps if self._cav_steps else 0.0,
+            "return": float(self._return),
+        }
+
+    def render(self) -> np.ndarray | None:
+        """A top-down RGB frame ``(height, width, 3)`` of the current step (``render_mode="rgb_array"``)."""
+        if self._renderer is None:
+            gym.logger.warn("render() needs render_mode='rgb_array'")
+            return None
+        state = self._state
+        vehicles = [(state.x[k], self._y[k], state.length[k], self._colour(k)) for k in np.flatnonzero(state.present)]
+        return self._renderer.frame(vehicles, self._crashes, self._caption())
+
+    def _make_renderer(self):
+        import sumolib
+
+        from gitsr.envs.rendering import TopDownRenderer
+
+        net = sumolib.net.readNet(str(self.network.net_file), withInternal=True)
+        shapes = tuple(tuple(lane.getShape()) for edge in net.getEdges(withInternal=True) for lane in edge.getLanes())
+        return TopDownRenderer(lane_shapes=shapes)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._needs_reset = True
+        SumoSession.release(self)
+
+    # ------------------------------------------------------------------ scenario
+    def _check_departures(self, departures) -> list[Departure]:
+        seen = set()
+        out = []
+        for dep in departures:
+            if not isinstance(dep, Departure):
+                raise ValueError(f"departures must be Departure objects, got {dep!r}")
+            limit = {"cav": self.n_cavs, "hdv": self.n_hdvs}.get(dep.kind)
+            if limit is None:
+                raise ValueError(f"Departure.kind must be 'cav' or 'hdv', got {dep.kind!r}")
+            if not 0 <= dep.index < limit:
+                raise ValueError(f"{dep.kind} index {dep.index} out of range 0..{limit - 1}")
+            if (dep.kind, dep.index) in seen:
+                raise ValueError(f"two departures for {dep.kind}{dep.index}")
+            if dep.time < 0:
+                raise ValueError(f"departure time must be non-negative, got {dep.time}")
+            self._check_departure(dep)
+            seen.add((dep.kind, dep.index))
+            out.append(dep)
+        if not any(dep.kind == "cav" for dep in out):
+            raise ValueError("a scenario needs at least one CAV departure")
+        return out
+
+    def _depart_speed(self, dep: Departure) -> float:
+        return dep.speed if dep.speed is not None else (
+            self.cav_depart_speed if dep.kind == "cav" else self.hdv_depart_speed)
+
+    # ------------------------------------------------------------------ per step
+    def _check_action(self, action) -> list[int]:
+        a = np.asarray(action)
+        if a.shape != (self.n_cavs,):
+            raise ValueError(f"action must have shape ({self.n_cavs},), one value per CAV; got shape {a.shape}")
+        if a.dtype.kind not in "iu":
+            if a.dtype.kind != "f" or not np.all(np.isfinite(a)) or not np.all(a == np.round(a)):
+                raise ValueError(f"actions must be integers in 0..{N_ACTIONS - 1}, got {action!r}")
+        a = a.tolist()
+        if min(a) < 0 or max(a) > N_ACTIONS - 1:
+            raise ValueError(f"actions must be integers in 0..{N_ACTIONS - 1}, got {a}")
+        return [int(v) for v in a]
+
+    def _apply(self, action: list[int]) -> None:
+        """Each driving CAV's action: a lane change within the step (none inside a junction or off
+        the road), and its speed changed by ``accel``/``decel`` times the step, within ``[0, v_max]``."""
+        libsumo = _libsumo()
+        state, status, v_max = self._state, self._status, self.network.v_max
+        dv = (self.accel * self.step_length, 0.0, -self.decel * self.step_length)
+        lanes, speeds = state.lane.tolist(), state.v.tolist()
+        for i, a in enumerate(action):
+            if status[i] != CavStatus.DRIVING:
+                continue  # absent CAVs ignore their actions
+            vid = self._ids[i]
+            lat, lon = split(a)
+            lane = lanes[i]
+            edge = self._lane_edge(self._lane_id[i])
+            target = lane + LANE_CHANGE[lat]
+            if edge is not None and target != lane and 0 <= target < self._n_lanes_at(edge):
+                libsumo.vehicle.changeLane(vid, target, self.step_length)
+            libsumo.vehicle.setSpeed(vid, min(max(speeds[i] + dv[lon], 0.0), v_max))
+            self._steer(i, vid, lane, edge)
+
+    def _after_sumo_step(self) -> int:
+        """Collisions, arrivals, departures and the bulk state read; returns CAV collisions."""
+        libsumo = _libsumo()
+        status, slot, C = self._status, self._slot, self.n_cavs
+        n_collisions = 0
+        # collisions first: with --collision.action remove a crashed vehicle is also "arrived"
+        for col in libsumo.simulation.getCollisions():
+            hit = [slot[v] for v in (col.collider, col.victim) if v in slot and slot[v] < C]
+            if hit:
+                n_collisions += 1
+                status[hit] = CavStatus.COLLIDED
+                both = [slot[v] for v in (col.collider, col.victim) if v in slot]
+                self._crashes.append((float(self._state.x[both].mean()), float(self._y[both].mean())))
+        self._collisions += n_collisions
+        for vid in libsumo.simulation.getArrivedIDList():
+            k = slot[vid]
+            if k < C and status[k] == CavStatus.DRIVING:
+                self._on_arrival(k)
+        for vid in libsumo.simulation.getDepartedIDList():
+            SumoSession.subscribe(vid)
+            k = slot[vid]
+            if k < C:
+                status[k] = CavStatus.DRIVING
+                if self.cav_control == "agent":
+                    libsumo.vehicle.setLaneChangeMode(vid, 0)
+                    libsumo.vehicle.setSpeedMode(vid, 0)
+
+        lane_ids = self._lane_id
+        slots, xs, ys, vs, lanes = [], [], [], [], []
+        for vid, (pos, speed, lane_id) in SumoSession.read().items():
+            k = slot[vid]
+            lane = self._lane_row(k, vid, lane_id)
+            if lane is None:
+                continue
+            slots.append(k)
+            xs.append(pos[0])
+            ys.append(pos[1])
+            vs.append(speed)
+            lanes.append(lane)
+            lane_ids[k] = lane_id
+        state = self._state
+        state.present[:] = False
+        state.present[slots] = True
+        state.x[slots] = xs
+        self._y[slots] = ys
+        state.v[slots] = np.minimum(vs, self.network.v_max)
+        state.lane[slots] = lanes
+        return n_collisions
+
+    def _remove(self, vid: str) -> None:
+        """Take a done vehicle out of the simulation (and of the bulk read: SUMO's next step would fail)."""
+        libsumo = _libsumo()
+        libsumo.vehicle.unsubscribe(vid)
+        libsumo.vehicle.remove(vid)
+
+
+def _libsumo():
+    import libsumo
+
+    return libsumo
+
+
+def cache_folder(network_cache: str | os.PathLike | None) -> Path:
+    from gitsr.envs.sumo import default_cache_root
+
+    return Path(network_cache) if network_cache is not None else default_cache_root()
+
+
+def check_lengths(**values: float) -> None:
+    for name, value in values.items():
+        if value <= 0:
+            raise ValueError(f"{name} must be positive, got {value}")
+
