@@ -107,7 +107,7 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
     return GitsrCLI(
         MADQN,
         ReplayDataModule,
-        args=args,
+        args=None if args is None else resolve_recipe_args(args),
         save_config_callback=SaveRunConfig,
         seed_everything_default=0,
         trainer_defaults={
@@ -175,10 +175,31 @@ def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
                         help="torch threads for the policy's forward passes (default 1; 0: torch's own choice)")
 
 
+def resolve_recipe_args(args: list[str]) -> list[str]:
+    """The shipped ``defaults.yaml`` first (what every recipe shares), then ``args`` with each
+    ``--config NAME`` (or ``-c NAME``, ``--config=NAME``) of a shipped recipe made its path."""
+    from gitsr import recipes
+
+    head = ["fit"] if args[:1] == ["fit"] else []
+    out, take = [*head, "--config", str(recipes.DEFAULTS)], False
+    args = args[len(head):]
+    for a in args:
+        if take:
+            a, take = recipes.resolve(a), False
+        elif a in ("--config", "-c"):
+            take = True
+        elif a.startswith("--config="):
+            a = "--config=" + recipes.resolve(a.split("=", 1)[1])
+        out.append(a)
+    return out
+
+
 def _fit(argv: list[str] | None) -> None:
     """``gitsr fit``: LightningCLI, with a bad value's one-line message instead of a traceback."""
+    if argv is None:  # LightningCLI reads sys.argv itself: resolve recipe names there
+        sys.argv[1:] = resolve_recipe_args(sys.argv[1:])
     try:
-        lightning_cli(argv)  # None: LightningCLI reads sys.argv itself
+        lightning_cli(argv)
     except ValueError as exc:
         print(f"gitsr fit: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None

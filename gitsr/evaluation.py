@@ -6,6 +6,8 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from gitsr.envs.actions import KEEP, N_ACTIONS
+
 __all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "run_episodes", "summarize", "resolve_policy", "evaluate",
            "render_episode", "write_video", "log_video_to_wandb", "check_output", "METRICS"]
 
@@ -22,14 +24,14 @@ class RandomPolicy:
         self.rng = np.random.default_rng(seed)
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        return self.rng.integers(0, 9, self.n_cavs)
+        return self.rng.integers(0, N_ACTIONS, self.n_cavs)
 
 
 class KeepPolicy:
     """Keep lane, keep speed. With ``cav_control="sumo"`` the env ignores actions: this fills the slot."""
 
     def __init__(self, n_cavs: int) -> None:
-        self.action = np.full(n_cavs, 4)
+        self.action = np.full(n_cavs, KEEP)
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return self.action

@@ -1,7 +1,5 @@
 """Every recipe builds, and its Q-network runs on observations of the env's layout."""
 
-from pathlib import Path
-
 import pytest
 import torch
 
@@ -9,7 +7,9 @@ from gitsr.cli import lightning_cli
 from gitsr.rl import MADQN, ReplayDataModule
 from tests.helpers import obs_batch
 
-RECIPES = sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
+from gitsr import recipes
+
+RECIPES = [recipes.FOLDER / f"{name}.yaml" for name in recipes.names()]
 PAPER = {"gitsr", "gitsr_scenecentric", "madqn", "madqn_scene", "madqn_scene_scenecentric", "madqn_transformer",
          "madqn_transformer_scenecentric"}
 
@@ -33,3 +33,22 @@ def test_scene_centric_recipes_read_the_scene_grid():
     cli = lightning_cli(["--config", str(RECIPES[0].with_name("gitsr_scenecentric.yaml")), "--trainer.logger=false"],
                         run=False)
     assert "scene_grid" in cli.model.obs_keys and "agent_grid" not in cli.model.obs_keys
+
+
+@pytest.mark.parametrize("name", sorted(PAPER))
+def test_paper_recipes_compose_to_table_ii(name):
+    """defaults.yaml + the method's file give the paper's settings (Table II, "Implementation details")."""
+    cli = lightning_cli(["--config", name, "--trainer.logger=false"], run=False)
+    dm, model, trainer = cli.datamodule, cli.model, cli.trainer
+    assert trainer.max_epochs == 3000 and trainer.gradient_clip_val == 10.0
+    assert (dm.warmup_steps, dm.batch_size, dm.buffer_size) == (20000, 32, 1_000_000)
+    assert (dm.epsilon_start, dm.epsilon_end, dm.epsilon_decay_steps) == (0.99, 0.001, 40000)
+    assert model.gamma == 0.9 and model.double_dqn is False and model.target_sync_every == 500
+    assert cli.config["model"]["optimizer"]["init_args"]["lr"] == 1e-4
+    assert dm.env_id == "gitsr/HighwayOffRamp-v0" and dm.env_kwargs == {}
+
+
+def test_a_recipe_by_name_or_by_path_is_the_same(tmp_path):
+    by_name = lightning_cli(["--config", "madqn", "--trainer.logger=false"], run=False)
+    by_path = lightning_cli(["--config", str(recipes.FOLDER / "madqn.yaml"), "--trainer.logger=false"], run=False)
+    assert by_name.config == by_path.config

@@ -105,7 +105,7 @@ def test_bad_config_is_named(tmp_path):
     proc = gitsr("fit", "--config", RECIPE, "--model.gama=0.5", "--trainer.logger=false", cwd=tmp_path)
     assert proc.returncode != 0 and "gama" in proc.stderr
     bad = tmp_path / "bad.yaml"
-    bad.write_text(Path(RECIPE).read_text().replace("in_dim: 153", "in_dim: 150"))
+    bad.write_text(Path(RECIPE).read_text().replace("init_args: {embed_dim", "init_args: {in_dim: 150, embed_dim"))
     proc = gitsr("fit", "--config", str(bad), "--trainer.max_epochs=1", *SMALL, "--trainer.logger=false", cwd=tmp_path)
     assert proc.returncode != 0 and "in_dim: 153" in proc.stderr
 
@@ -115,13 +115,14 @@ def test_bad_config_is_named(tmp_path):
     ("--model.gamma=1.5", "gamma must be in [0, 1], got 1.5"),
     ("--data.env_kwargs.n_cavs=0", "n_cavs must be at least 1, got 0"),
     ("--data.env_kwargs.exits=[]", "exits must give at least one off-ramp position"),
-    ("--data.env_kwargs.n_hdvs=6", "set in_dim: 110 in the recipe"),  # madqn's feature-list width is the env's
+    ("--data.env_kwargs.n_hdvs=6", "set in_dim: 110 in the recipe"),  # a width given in the recipe must fit
     ("--data.buffer_size=10", "buffer_size (10) must hold at least one batch"),
 ])
 def test_bad_fit_arguments_are_one_line_and_leave_no_run_folder(arg, message, tmp_path):
-    recipe = str(Path(RECIPE).with_name("madqn.yaml"))
+    recipe = tmp_path.parent / f"{tmp_path.name}-madqn.yaml"  # madqn with its width written out (150: 14 vehicles)
+    recipe.write_text(Path(RECIPE).with_name("madqn.yaml").read_text().replace("{hidden_dims", "{in_dim: 150, hidden_dims"))
     env = {k: v for k, v in os.environ.items() if k != "WANDB_MODE"}  # the recipe's own offline W&B logger
-    proc = gitsr("fit", "--config", recipe, "--trainer.max_epochs=1", arg, cwd=tmp_path, env=env)
+    proc = gitsr("fit", "--config", str(recipe), "--trainer.max_epochs=1", arg, cwd=tmp_path, env=env)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "gitsr fit: error: " in proc.stderr and message in proc.stderr and "Traceback" not in proc.stderr
     assert list(tmp_path.iterdir()) == []  # no runs/, no version_N/, no offline W&B run

@@ -12,6 +12,25 @@ from torch_geometric.utils import to_dense_adj, to_dense_batch
 __all__ = ["GraphEncoder"]
 
 
+def _lazy_conv(conv: Callable[[int, int], nn.Module], out: int) -> nn.Module:
+    """``conv`` whose input width is taken from its first input.
+
+    PyG's own lazy width, ``in_channels=-1``, where the layer takes it (DenseGCNConv,
+    DenseGATConv: built on PyG's ``Linear``); otherwise (DenseSAGEConv, DenseGraphConv: built
+    on ``torch.nn.Linear``) the layer is built for width 1 and each of its input ``Linear``
+    layers replaced by a ``torch.nn.LazyLinear`` of the same output width and bias.
+    """
+    try:
+        return conv(-1, out)
+    except (RuntimeError, ValueError):
+        pass
+    layer = conv(1, out)
+    for name, child in list(layer.named_children()):
+        if isinstance(child, nn.Linear) and child.in_features == 1:
+            setattr(layer, name, nn.LazyLinear(child.out_features, bias=child.bias is not None))
+    return layer
+
+
 class GraphEncoder(nn.Module):
     r"""A stack of dense PyG graph convolutions, each followed by an activation.
 
@@ -27,7 +46,9 @@ class GraphEncoder(nn.Module):
     sparse PyG form ``(x, edge_index, batch)`` is accepted too and padded on the fly.
 
     Args:
-        in_dim: node features (``4 + 2 * n_lanes`` for the env's matrix N).
+        in_dim: node features (``4 + 2 * n_lanes`` for the env's matrix N); ``None`` (default)
+            infers it from the first input (a lazy first layer: PyG's ``in_channels=-1``, or
+            lazy input ``Linear`` layers for convs that do not take ``-1``).
         hidden_dim: width of every layer (default ``128``).
         num_layers: convolutions (default ``2``).
         conv: the layer class or a callable ``(in_channels, out_channels) -> module``
@@ -43,13 +64,14 @@ class GraphEncoder(nn.Module):
         - **output (sparse):** ``(num_nodes, hidden_dim)``
     """
 
-    def __init__(self, in_dim: int, hidden_dim: int = 128, num_layers: int = 2,
+    def __init__(self, in_dim: int | None = None, hidden_dim: int = 128, num_layers: int = 2,
                  conv: Callable[[int, int], nn.Module] = DenseGCNConv, activation: nn.Module | None = None) -> None:
         super().__init__()
-        if in_dim < 1 or hidden_dim < 1 or num_layers < 1:
+        if (in_dim is not None and in_dim < 1) or hidden_dim < 1 or num_layers < 1:
             raise ValueError("in_dim, hidden_dim and num_layers must be positive")
         self.in_dim, self.out_dim = in_dim, hidden_dim
-        self.convs = nn.ModuleList(conv(in_dim if i == 0 else hidden_dim, hidden_dim) for i in range(num_layers))
+        first = conv(in_dim, hidden_dim) if in_dim is not None else _lazy_conv(conv, hidden_dim)
+        self.convs = nn.ModuleList([first, *(conv(hidden_dim, hidden_dim) for _ in range(num_layers - 1))])
         self.activation = activation if activation is not None else nn.ReLU()
 
     def forward(self, x: Tensor, adj: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -57,6 +79,8 @@ class GraphEncoder(nn.Module):
         ``adj`` is a ``(2, E)`` integer ``edge_index``."""
         if x.dim() == 2 and adj.dim() == 2 and adj.shape[0] == 2 and not adj.is_floating_point():
             return self._sparse(x, adj, mask)
+        if self.in_dim is None:
+            self.in_dim = x.shape[-1]  # the lazy first layer takes this width now
         if x.shape[-1] != self.in_dim:
             raise ValueError(f"GraphEncoder(in_dim={self.in_dim}) got node features of {x.shape[-1]} values")
         h, adj = x, adj.to(x.dtype)

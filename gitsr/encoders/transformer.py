@@ -52,7 +52,8 @@ class SceneTransformer(nn.Module):
     or scene-centric: only ``in_dim`` differs.
 
     Args:
-        in_dim: values per token, e.g. ``3 * 51 = 153`` for an agent-centric grid.
+        in_dim: values per token, e.g. ``3 * 51 = 153`` for an agent-centric grid; ``None``
+            (default) infers it from the first input (a lazy embedding).
         embed_dim: token width (default ``128``, Table II).
         depth: number of blocks ``L`` (default ``2``).
         heads: attention heads (default ``4``).
@@ -65,18 +66,20 @@ class SceneTransformer(nn.Module):
         - **output:** ``(B, T, embed_dim)``, zero on absent tokens
     """
 
-    def __init__(self, in_dim: int, embed_dim: int = 128, depth: int = 2, heads: int = 4, head_dim: int = 32,
+    def __init__(self, in_dim: int | None = None, embed_dim: int = 128, depth: int = 2, heads: int = 4, head_dim: int = 32,
                  mlp_ratio: float = 2.0, dropout: float = 0.0) -> None:
         super().__init__()
-        if min(in_dim, embed_dim, depth, heads, head_dim) < 1:
+        if min(in_dim or 1, embed_dim, depth, heads, head_dim) < 1:
             raise ValueError("in_dim, embed_dim, depth, heads and head_dim must all be positive")
         self.in_dim, self.out_dim = in_dim, embed_dim
-        self.embed = nn.Linear(in_dim, embed_dim)
+        self.embed = nn.Linear(in_dim, embed_dim) if in_dim is not None else nn.LazyLinear(embed_dim)
         self.blocks = nn.ModuleList(TransformerBlock(embed_dim, heads, head_dim, mlp_ratio, dropout)
                                     for _ in range(depth))
         self.norm = nn.LayerNorm(embed_dim)
 
     def forward(self, tokens: Tensor, mask: Tensor) -> Tensor:
+        if self.in_dim is None:
+            self.in_dim = tokens.shape[-1]  # the lazy embedding takes this width now
         if tokens.shape[-1] != self.in_dim:
             raise ValueError(f"SceneTransformer(in_dim={self.in_dim}) got tokens of {tokens.shape[-1]} values")
         mask = mask.bool()

@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from gitsr.envs.actions import KEEP
 from gitsr.envs.highway_offramp import CavStatus, HighwayOffRampEnv
 
 __all__ = ["CavParallelEnv", "HighwayOffRampParallelEnv", "PER_AGENT_KEYS"]
@@ -17,7 +18,6 @@ __all__ = ["CavParallelEnv", "HighwayOffRampParallelEnv", "PER_AGENT_KEYS"]
 #: observation keys with one row per CAV (the agent gets its own row); the others are shared
 PER_AGENT_KEYS = ("agent_grid", "scene_ego")
 
-_KEEP = 4  # keep lane, keep speed: the filler for CAVs that are not agents (any action is ignored there)
 
 
 class CavParallelEnv(ParallelEnv):
@@ -98,7 +98,7 @@ class CavParallelEnv(ParallelEnv):
         if unknown or missing:
             raise ValueError(f"step needs one action for each agent in env.agents {self.agents}; "
                              f"missing {missing}, not agents now {unknown}")
-        joint = np.full(len(self.possible_agents), _KEEP, np.int64)
+        joint = np.full(len(self.possible_agents), KEEP, np.int64)  # for CAVs that are not agents: ignored
         for agent, a in actions.items():
             value, n = np.asarray(a), self._action_spaces[agent].n
             if value.shape != () or value.dtype.kind not in "iu" or not 0 <= int(value) < n:

@@ -34,9 +34,12 @@ from typing import Any
 
 import yaml
 
+from gitsr import recipes
+
 __all__ = ["ExperimentConfig", "Trial", "run_experiment", "RECIPES_DIR"]
 
-RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
+RECIPES_DIR = recipes.FOLDER
+CONFIGS_DIR = Path(__file__).resolve().parent / "configs"  # the shipped experiments: paper, reduced, smoke
 
 
 @dataclass
@@ -45,7 +48,7 @@ class ExperimentConfig:
 
     Args:
         name: the experiment folder under ``root``.
-        recipes: recipe names in ``recipes/`` (``gitsr``) or paths to recipe files.
+        recipes: names of shipped recipes (``gitsr``) or paths to recipe files.
         seeds: a trial per recipe and seed (``seed_everything`` and ``data.seed``).
         overrides: LightningCLI arguments for every trial, e.g. ``{"trainer.max_epochs": 300}``.
         eval_episodes: greedy evaluation episodes per trained policy and per reference policy.
@@ -71,6 +74,10 @@ class ExperimentConfig:
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "ExperimentConfig":
+        """Read an experiment file; a bare name (``smoke``) is one of the shipped ones."""
+        shipped = CONFIGS_DIR / f"{path}.yaml"
+        if not Path(path).is_file() and "/" not in str(path) and shipped.is_file():
+            path = shipped
         try:
             data = yaml.safe_load(Path(path).read_text())
         except yaml.YAMLError as exc:
@@ -108,9 +115,9 @@ class ExperimentConfig:
         return cfg
 
     def recipe_path(self, recipe: str) -> Path:
-        path = Path(recipe) if recipe.endswith((".yaml", ".yml")) else RECIPES_DIR / f"{recipe}.yaml"
+        path = Path(recipes.resolve(recipe))
         if not path.is_file():
-            raise ValueError(f"no recipe {recipe!r} (looked for {path})")
+            raise ValueError(f"no recipe {recipe!r} (neither a file nor one of the shipped {recipes.names()})")
         return path.resolve()
 
     @property

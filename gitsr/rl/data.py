@@ -184,7 +184,8 @@ class ReplayDataModule(L.LightningDataModule):
         """Fail early, with the env's or the network's own message, if ``module`` cannot train on this env.
 
         Builds the env (its arguments are checked; SUMO is not started) and runs the network once
-        on an all-zero observation of the env's space (eval mode, no gradients, no random draws).
+        on an all-zero observation of the env's space (:meth:`MADQN.materialize`: eval mode, no
+        gradients; lazy layers take the env's widths here).
         """
         import torch
 
@@ -196,16 +197,10 @@ class ReplayDataModule(L.LightningDataModule):
                              f"(it has {sorted(space.spaces)})")
         obs = {k: torch.zeros((1, *space[k].shape), dtype=torch.from_numpy(np.zeros(0, space[k].dtype)).dtype)
                for k in module.obs_keys}
-        training = module.training
-        module.eval()
-        try:
-            with torch.no_grad():
-                module(obs)
-        finally:
-            module.train(training)
+        module.materialize(obs)
 
     def setup(self, stage: str) -> None:
-        self.make_env()
+        self.check_model(self.trainer.lightning_module)  # also when built in Python, not by gitsr fit
         if self.num_envs > 1 and self.workers is None:
             from gitsr.rl.workers import EnvWorkers
 

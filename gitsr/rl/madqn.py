@@ -24,6 +24,10 @@ def _from_config() -> bool:
     return _given_hyperparameters.get() is not None
 
 
+def _has_lazy(module: nn.Module) -> bool:
+    return any(torch.nn.parameter.is_lazy(p) for p in module.parameters())
+
+
 class MADQN(L.LightningModule):
     r"""MADQN (GITSR paper, "Decision-making with RL"): DQN with one network for all CAVs.
 
@@ -59,7 +63,10 @@ class MADQN(L.LightningModule):
         # objects, not hyperparameters: load_from_checkpoint(path, q_network=...) then.
         self.save_hyperparameters(ignore=[] if _from_config() else ["q_network", "optimizer"])
         self.q_network = q_network
-        self.target_network = copy.deepcopy(q_network).requires_grad_(False)
+        self.target_network = copy.deepcopy(q_network)
+        self._lazy = _has_lazy(q_network)  # lazy layers (in_dim: null): widths set by materialize()
+        if not self._lazy:
+            self.target_network.requires_grad_(False)
         self.optimizer_factory = optimizer
         self.gamma, self.double_dqn = gamma, double_dqn
         self.target_sync_every, self.huber_delta = target_sync_every, huber_delta
@@ -104,6 +111,8 @@ class MADQN(L.LightningModule):
 
     def td_loss(self, batch: dict) -> Tensor:
         obs, next_obs = batch["obs"], batch["next_obs"]
+        if self._lazy:
+            self.materialize(obs)
         q = self.q_network(obs).gather(-1, batch["action"].unsqueeze(-1)).squeeze(-1)  # (B, C)
         with torch.no_grad():
             q_next = self.target_network(next_obs)
@@ -134,6 +143,23 @@ class MADQN(L.LightningModule):
     def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
         if self.global_step % self.target_sync_every == 0:
             self.sync_target()
+
+    @torch.no_grad()
+    def materialize(self, obs: dict[str, Tensor]) -> None:
+        """Run the networks once on ``obs``: lazy layers (``in_dim: null``) take the env's widths, then the
+        target network copies the online one. Called before training, so the optimizer sees real
+        parameters and the target is a copy of the online network, not another random draw."""
+        training = self.training
+        self.eval()
+        try:
+            self.q_network(obs)
+            if self._lazy:
+                self.target_network(obs)
+                self.sync_target()
+                self.target_network.requires_grad_(False)
+                self._lazy = False
+        finally:
+            self.train(training)
 
     def sync_target(self) -> None:
         self.target_network.load_state_dict(self.q_network.state_dict())

@@ -34,7 +34,7 @@ def experiment(tmp_path_factory):
     """experiments/smoke.yaml in a temporary root, plus a recipe that cannot run."""
     tmp = tmp_path_factory.mktemp("exp")
     broken = tmp / "broken.yaml"
-    broken.write_text((RECIPES / "madqn.yaml").read_text().replace("in_dim: 150", "in_dim: 7"))
+    broken.write_text((RECIPES / "madqn.yaml").read_text().replace("{hidden_dims", "{in_dim: 7, hidden_dims"))
     smoke = yaml.safe_load((RECIPES.parent / "experiments" / "smoke.yaml").read_text())
     smoke.update(root=str(tmp / "runs"), recipes=smoke["recipes"] + [str(broken)])
     cfg = write(tmp / "smoke.yaml", smoke)

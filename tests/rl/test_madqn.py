@@ -104,3 +104,19 @@ def test_bad_arguments():
         module(gamma=1.5)
     with pytest.raises(ValueError, match="target_sync_every"):
         module(target_sync_every=0)
+
+
+def test_a_lazy_network_is_materialized_and_its_target_is_a_copy():
+    from gitsr.encoders import GraphEncoder
+    from gitsr.models import GraphBranch
+
+    torch.manual_seed(0)
+    m = MADQN(QNetwork([GridBranch(SceneTransformer(embed_dim=16, heads=2, head_dim=8)),
+                        GraphBranch(GraphEncoder(hidden_dim=8))], head_hidden=[8]))
+    obs = obs_batch(2)
+    m.materialize(obs)
+    assert not any(torch.nn.parameter.is_lazy(p) for p in m.parameters())
+    torch.testing.assert_close(m.target_network(obs), m.q_network(obs))
+    assert all(not p.requires_grad for p in m.target_network.parameters())
+    assert all(p.requires_grad for p in m.q_network.parameters())
+    m.configure_optimizers()  # every parameter has its shape now
