@@ -124,7 +124,7 @@ def _evaluate(args: argparse.Namespace) -> None:
     from gitsr.evaluation import check_output, evaluate
 
     check_output(args.output)
-    result = evaluate(args.policy, args.checkpoint, args.episodes, args.seed)
+    result = evaluate(args.policy, args.checkpoint, args.episodes, args.seed, args.env, args.env_kwargs)
     if not args.per_episode:
         result.pop("per_episode")
     text = json.dumps(result, indent=2)
@@ -138,7 +138,7 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _render(args: argparse.Namespace) -> None:
     from gitsr.evaluation import render_episode
 
-    result = render_episode(args.output, args.policy, args.checkpoint, args.seed)
+    result = render_episode(args.output, args.policy, args.checkpoint, args.seed, args.env, args.env_kwargs)
     if args.wandb:
         from gitsr.evaluation import log_video_to_wandb
 
@@ -168,9 +168,14 @@ def _report(args: argparse.Namespace) -> None:
 
 def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     who = parser.add_mutually_exclusive_group(required=True)
-    who.add_argument("--policy", choices=["random", "sumo"],
-                     help="reference policy: uniform random actions, or SUMO's own models driving the CAVs")
+    who.add_argument("--policy", choices=["random", "sumo", "keep"],
+                     help="reference policy: uniform random actions, SUMO's own models driving the CAVs, or "
+                          "keep lane and speed")
     who.add_argument("--checkpoint", help="a checkpoint of 'gitsr fit': its greedy policy, on its env")
+    parser.add_argument("--env", default=None,
+                        help="the task's gymnasium id (default gitsr/HighwayOffRamp-v0; a checkpoint: its own)")
+    parser.add_argument("--env-kwargs", type=json.loads, default=None, metavar="JSON",
+                        help='the env\'s arguments as JSON, e.g. \'{"n_hdvs": 6}\'')
     parser.add_argument("--torch-threads", type=int, default=1,
                         help="torch threads for the policy's forward passes (default 1; 0: torch's own choice)")
 
@@ -216,7 +221,7 @@ def main(argv: list[str] | None = None) -> None:
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("fit", help="train a recipe: gitsr fit --config recipes/gitsr.yaml (see gitsr fit --help)",
                         add_help=False)  # only listed here: 'gitsr fit ...' goes to LightningCLI above
-    ev = commands.add_parser("evaluate", help="evaluate a policy on the off-ramp scenario; prints JSON")
+    ev = commands.add_parser("evaluate", help="evaluate a policy on a task (default: the off-ramp); prints JSON")
     _add_policy_arguments(ev)
     ev.add_argument("--episodes", type=int, default=10)
     ev.add_argument("--seed", type=int, default=0, help="episode k runs on seed + k")

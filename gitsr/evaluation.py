@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, NamedTuple
 
 import numpy as np
 
 from gitsr.envs.actions import KEEP, N_ACTIONS
 
-__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "run_episodes", "summarize", "resolve_policy", "evaluate",
+__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "ResolvedPolicy", "REFERENCE_POLICIES", "run_episodes", "summarize", "resolve_policy", "evaluate",
            "render_episode", "write_video", "log_video_to_wandb", "check_output", "METRICS"]
 
 METRICS = ("success_rate", "collisions", "mean_speed", "return")
@@ -28,7 +28,8 @@ class RandomPolicy:
 
 
 class KeepPolicy:
-    """Keep lane, keep speed. With ``cav_control="sumo"`` the env ignores actions: this fills the slot."""
+    """Keep lane, keep speed (the ``keep`` reference). With ``cav_control="sumo"`` the env ignores
+    actions: this fills the slot."""
 
     def __init__(self, n_cavs: int) -> None:
         self.action = np.full(n_cavs, KEEP)
@@ -73,13 +74,27 @@ def summarize(per_episode: list[dict[str, float]]) -> dict[str, dict[str, float]
     return out
 
 
-def resolve_policy(policy: str | None = None, checkpoint: str | None = None):
-    """``(name, env_id, env_kwargs, make_policy)`` of a reference policy or a checkpoint.
+class ResolvedPolicy(NamedTuple):
+    """A policy to evaluate and the env it runs on."""
 
-    ``make_policy(n_cavs, seed)`` builds the policy once the env exists. A checkpoint brings
-    the env it was trained on (its datamodule's ``env_id`` and ``env_kwargs``); it is read
-    with ``weights_only=True`` (:func:`gitsr.rl.checkpoint.load_checkpoint`), so loading it
-    runs no code from the file.
+    name: str  #: ``"random"``, ``"sumo"``, ``"keep"`` or ``"checkpoint:<path>"``
+    env_id: str  #: the gymnasium id
+    env_kwargs: dict[str, Any]  #: the env's arguments
+    make_policy: Callable[[int, int], Policy]  #: ``(n_cavs, seed) -> policy``, once the env exists
+
+
+REFERENCE_POLICIES = ("random", "sumo", "keep")
+
+
+def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env_id: str | None = None,
+                   env_kwargs: dict[str, Any] | None = None) -> ResolvedPolicy:
+    """A reference policy or a checkpoint's greedy policy, with the env it runs on.
+
+    A reference policy runs on ``env_id`` (default the off-ramp task) with ``env_kwargs``. A
+    checkpoint brings the env it was trained on (its datamodule's ``env_id`` and
+    ``env_kwargs``; a different ``env_id`` is refused, ``env_kwargs`` update its arguments);
+    it is read with ``weights_only=True`` (:func:`gitsr.rl.checkpoint.load_checkpoint`), so
+    loading it runs no code from the file.
     """
     import gitsr
 
@@ -89,13 +104,22 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None):
         from gitsr.rl.checkpoint import load_module
 
         module, data = load_module(checkpoint)
-        return (f"checkpoint:{checkpoint}", data.get("env_id", gitsr.ENV_ID), dict(data.get("env_kwargs") or {}),
-                lambda n_cavs, seed: GreedyPolicy(module))
+        trained_on = data.get("env_id", gitsr.ENV_ID)
+        if env_id is not None and env_id != trained_on:
+            raise ValueError(f"{checkpoint} was trained on {trained_on}, not {env_id}; its greedy policy runs on the "
+                             "env it was trained on")
+        return ResolvedPolicy(f"checkpoint:{checkpoint}", trained_on,
+                              {**dict(data.get("env_kwargs") or {}), **dict(env_kwargs or {})},
+                              lambda n_cavs, seed: GreedyPolicy(module))
+    env_id, env_kwargs = env_id or gitsr.ENV_ID, dict(env_kwargs or {})
     if policy == "random":
-        return "random", gitsr.ENV_ID, {}, lambda n_cavs, seed: RandomPolicy(n_cavs, seed)
+        return ResolvedPolicy("random", env_id, env_kwargs, lambda n_cavs, seed: RandomPolicy(n_cavs, seed))
     if policy == "sumo":
-        return "sumo", gitsr.ENV_ID, {"cav_control": "sumo"}, lambda n_cavs, seed: KeepPolicy(n_cavs)
-    raise ValueError(f"unknown reference policy {policy!r}; choose 'random' or 'sumo'")
+        return ResolvedPolicy("sumo", env_id, {**env_kwargs, "cav_control": "sumo"},
+                              lambda n_cavs, seed: KeepPolicy(n_cavs))
+    if policy == "keep":
+        return ResolvedPolicy("keep", env_id, env_kwargs, lambda n_cavs, seed: KeepPolicy(n_cavs))
+    raise ValueError(f"unknown reference policy {policy!r}; choose one of {list(REFERENCE_POLICIES)}")
 
 
 def check_output(output: str | None) -> None:
@@ -127,7 +151,8 @@ def _check_seeds(seed: int, episodes: int) -> None:
         raise ValueError("evaluation seeds must lie in [0, 2**30): training episodes use [2**30, 2**31)")
 
 
-def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes: int = 10, seed: int = 0) -> dict:
+def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes: int = 10, seed: int = 0,
+             env_id: str | None = None, env_kwargs: dict[str, Any] | None = None) -> dict:
     """The four metrics of a reference policy (``"random"``, ``"sumo"``) or a checkpoint's greedy policy.
 
     Episode ``k`` runs on seed ``seed + k``, which must stay below ``2**30``: training episodes
@@ -137,18 +162,19 @@ def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes:
     import gymnasium as gym
 
     _check_seeds(seed, episodes)
-    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint)
+    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
     env = gym.make(env_id, **env_kwargs)
     try:
         act = make_policy(env.action_space.shape[0], seed)
         per_episode = run_episodes(env, act, range(seed, seed + episodes))
     finally:
         env.close()
-    return {"policy": name, "episodes": episodes, "seed": seed, "metrics": summarize(per_episode),
+    return {"policy": name, "env_id": env_id, "episodes": episodes, "seed": seed, "metrics": summarize(per_episode),
             "per_episode": per_episode}
 
 
-def render_episode(output: str, policy: str | None = None, checkpoint: str | None = None, seed: int = 0) -> dict:
+def render_episode(output: str, policy: str | None = None, checkpoint: str | None = None, seed: int = 0,
+                   env_id: str | None = None, env_kwargs: dict[str, Any] | None = None) -> dict:
     """Play one episode on seed ``seed`` and write its top-down view as an animated GIF or an MP4.
 
     The video has one frame for the start and one per step, at the simulation's pace; the
@@ -164,7 +190,7 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
         raise ValueError(f"render writes {' or '.join(VIDEO_FORMATS)} videos: give an output path ending in one, "
                          f"not {output!r}")
     _check_seeds(seed, 1)
-    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint)
+    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
     env = gym.make(env_id, **env_kwargs, render_mode="rgb_array")
     try:
         act = make_policy(env.action_space.shape[0], seed)

@@ -40,3 +40,14 @@ def make_parallel_env(tmp_path_factory):
     yield make
     for env in made:
         env.close()
+
+
+@pytest.fixture
+def make_merge_env(tmp_path_factory):
+    """The same for the on-ramp merge task, HighwayMergeEnv."""
+    from gitsr.envs import HighwayMergeEnv
+
+    make, made = _closing_factory(tmp_path_factory, HighwayMergeEnv)
+    yield make
+    for env in made:
+        env.close()

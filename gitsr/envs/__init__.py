@@ -7,13 +7,14 @@ libsumo nor gymnasium's env machinery.
 from __future__ import annotations
 
 ENV_ID = "gitsr/HighwayOffRamp-v0"
+MERGE_ENV_ID = "gitsr/HighwayMerge-v0"
 
-__all__ = ["ENV_ID", "HighwayOffRampEnv", "Departure", "CavStatus", "CavParallelEnv", "HighwayOffRampParallelEnv",
+__all__ = ["ENV_ID", "MERGE_ENV_ID", "HighwayOffRampEnv", "HighwayMergeEnv", "Departure", "CavStatus", "CavParallelEnv", "HighwayOffRampParallelEnv",
            "register_envs"]
 
 
 def register_envs() -> None:
-    """Register ``gitsr/HighwayOffRamp-v0`` with gymnasium (idempotent)."""
+    """Register ``gitsr/HighwayOffRamp-v0`` and ``gitsr/HighwayMerge-v0`` with gymnasium (idempotent)."""
     import gymnasium
 
     if ENV_ID not in gymnasium.registry:
@@ -22,6 +23,9 @@ def register_envs() -> None:
         # fails every later step with a TypeError. The tests run gymnasium's full check_env instead.
         gymnasium.register(id=ENV_ID, entry_point="gitsr.envs.highway_offramp:HighwayOffRampEnv",
                            disable_env_checker=True)
+    if MERGE_ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=MERGE_ENV_ID, entry_point="gitsr.envs.highway_merge:HighwayMergeEnv",
+                           disable_env_checker=True)
 
 
 def __getattr__(name: str):
@@ -29,6 +33,10 @@ def __getattr__(name: str):
         from gitsr.envs import highway_offramp
 
         return getattr(highway_offramp, name)
+    if name == "HighwayMergeEnv":
+        from gitsr.envs import highway_merge
+
+        return highway_merge.HighwayMergeEnv
     if name in ("CavParallelEnv", "HighwayOffRampParallelEnv"):
         from gitsr.envs import parallel
 

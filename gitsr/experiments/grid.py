@@ -53,7 +53,8 @@ class ExperimentConfig:
         overrides: LightningCLI arguments for every trial, e.g. ``{"trainer.max_epochs": 300}``.
         eval_episodes: greedy evaluation episodes per trained policy and per reference policy.
         eval_seed: first evaluation seed (held out: training seeds are >= 2**30).
-        references: reference policies to evaluate (``random``, ``sumo``).
+        references: reference policies to evaluate (``random``, ``sumo``, ``keep``), on the task
+            the overrides give the trials (``data.env_id``, ``data.env_kwargs``).
         root: where experiment folders go (default ``runs/experiments``).
         address: a running Ray cluster's address; ``None`` starts a local Ray.
         cpus_per_trial: CPUs (and torch threads) per trial.
@@ -98,9 +99,10 @@ class ExperimentConfig:
         cfg = cls(**data)
         if not cfg.recipes or not cfg.seeds:
             raise ValueError(f"{path}: recipes and seeds must not be empty")
-        bad = [r for r in cfg.references if r not in ("random", "sumo")]
+        known = ["random", "sumo", "keep"]
+        bad = [r for r in cfg.references if r not in known]
         if bad:
-            raise ValueError(f"{path}: unknown reference policies {bad}; known: ['random', 'sumo']")
+            raise ValueError(f"{path}: unknown reference policies {bad}; known: {known}")
         for recipe in cfg.recipes:
             cfg.recipe_path(recipe)  # fails early, naming the recipe
         names: dict[str, str] = {}
@@ -235,7 +237,14 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
 def run_reference(cfg: ExperimentConfig, policy: str) -> dict:
     out = (cfg.folder / "reference" / f"{policy}.json").resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    _evaluate(cfg, ["--policy", policy], out, f"reference {policy}")
+    who = ["--policy", policy]
+    # on the trials' task: the env the overrides give them (the recipes' default otherwise)
+    if "data.env_id" in cfg.overrides:
+        who += ["--env", str(cfg.overrides["data.env_id"])]
+    if "data.env_kwargs" in cfg.overrides:
+        kwargs = cfg.overrides["data.env_kwargs"]
+        who += ["--env-kwargs", kwargs if isinstance(kwargs, str) else json.dumps(kwargs)]
+    _evaluate(cfg, who, out, f"reference {policy}")
     return {"reference": policy}
 
 

@@ -1,0 +1,161 @@
+"""HighwayMergeEnv on real SUMO: the road, merging and failing to, references, determinism, errors."""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import gitsr
+from gitsr.envs import CavStatus, Departure
+from gitsr.envs.actions import KEEP, LAT_LEFT, LON_MAINTAIN, compose
+from gitsr.evaluation import KeepPolicy, RandomPolicy, run_episodes, summarize
+
+LEFT = compose(LAT_LEFT, LON_MAINTAIN)
+
+
+def test_registered_and_check_env():
+    env = gym.make(gitsr.MERGE_ENV_ID)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def test_rows_are_the_main_lanes_plus_the_ramp(make_merge_env):
+    env = make_merge_env(n_lanes=2, n_hdvs=4)
+    assert env.observation_space["agent_grid"].shape == (4, 3, 51)  # 2 main lanes + the ramp row
+    assert env.observation_space["features"].shape == (8, 4 + 2 * 3)
+    road = env.network
+    assert road.merge_x == 150.0 and road.accel_end == pytest.approx(250.0, abs=1.0)
+    obs, info = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+
+
+def hand_made(env, action_of_ramp_cav):
+    obs, info = env.reset(options={"departures": [Departure("cav", 0, lane=0, x=170.0, speed=15.0),
+                                                  Departure("cav", 2, lane=2, x=100.0, speed=15.0)]})
+    trace = []
+    for t in range(120):
+        actions = np.full(4, KEEP)
+        actions[0] = action_of_ramp_cav(t, obs)
+        obs, reward, terminated, truncated, info = env.step(actions)
+        trace.append((obs, reward, info))
+        if terminated or truncated:
+            return trace, terminated
+    raise AssertionError("the episode did not end")
+
+
+def test_a_ramp_cav_that_never_merges_fails_at_the_lane_end_and_does_not_stall(make_merge_env):
+    env = make_merge_env(n_hdvs=0)
+    trace, terminated = hand_made(env, lambda t, obs: KEEP)
+    assert terminated
+    status = trace[-1][2]["cav_status"]
+    assert status[0] == CavStatus.LEFT_END and status[2] == CavStatus.EXITED  # the main-road CAV reached the end
+    assert [s for *_, info in trace for s in [info["reward_merge"]] if s] == []
+    assert trace[-1][2]["metrics"]["success_rate"] == 0.5
+    # it was removed within a step of reaching the end of the acceleration lane (~80 m at 15 m/s: ~11 steps)
+    failed_at = next(t for t, (_, _, info) in enumerate(trace) if info["cav_status"][0] == CavStatus.LEFT_END)
+    assert failed_at <= 12
+
+
+def test_a_ramp_cav_that_changes_left_merges_once_and_reaches_the_end(make_merge_env):
+    env = make_merge_env(n_hdvs=0)
+    trace, terminated = hand_made(env, lambda t, obs: LEFT if t == 1 else KEEP)
+    assert terminated and trace[-1][2]["cav_status"][0] == CavStatus.EXITED
+    merges = [info["reward_merge"] for *_, info in trace]
+    assert sum(merges) == 1.0 and merges[1] == 1.0  # in the step of the change (it happens within the step): once
+    rows = [obs["features"][0, 2] - 1 for obs, *_ in trace[:2]]
+    assert rows[0] == 0  # row 0 (lane feature 1) before the change
+    assert trace[-1][2]["metrics"]["success_rate"] == 1.0
+    assert trace[1][1] == pytest.approx(3 * trace[1][2]["reward_speed"] + 5 * 1.0)  # 3 R_speed + 9 R_coll + 5 R_merge
+    assert trace[1][0]["features"][0, 2] == 2  # now in main lane 0: row 1
+
+
+def test_a_ramp_vehicle_is_seen_in_row_0_by_a_main_road_cav(make_merge_env):
+    env = make_merge_env(n_hdvs=1, n_ramp_hdvs=1)
+    obs, _ = env.reset(options={"departures": [Departure("cav", 2, lane=1, x=130.0, speed=10.0),
+                                               Departure("hdv", 0, lane=0, x=120.0, speed=10.0)]})
+    grid = obs["agent_grid"][2]
+    assert grid[1, 25] > 0  # itself, main lane 0
+    assert grid[0].sum() > 0  # the HDV on the ramp, 10 m behind, in row 0
+    assert obs["features"][4, 2] == 1  # the HDV's lane feature: row 0 + 1
+
+
+def test_sumo_native_succeeds_and_random_does_not(make_merge_env):
+    sumo = make_merge_env(cav_control="sumo")
+    native = summarize(run_episodes(sumo, KeepPolicy(4), range(6)))
+    sumo.close()
+    agent = make_merge_env()
+    random = summarize(run_episodes(agent, RandomPolicy(4, 0), range(6)))
+    assert native["success_rate"]["mean"] == 1.0 and native["collisions"]["mean"] == 0.0
+    assert random["success_rate"]["mean"] < 0.5
+
+
+def test_same_seed_same_episode(make_merge_env):
+    env = make_merge_env()
+
+    def episode():
+        rng = np.random.default_rng(3)
+        obs, _ = env.reset(seed=9)
+        out = [obs]
+        while True:
+            obs, r, term, trunc, info = env.step(rng.integers(0, 9, 4))
+            out.append((obs, r))
+            if term or trunc:
+                return out, info["metrics"]
+
+    (a, ma), (b, mb) = episode(), episode()
+    assert ma == mb and len(a) == len(b)
+    for x, y in zip(a[1:], b[1:]):
+        assert x[1] == y[1] and all((x[0][k] == y[0][k]).all() for k in x[0])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"n_ramp_cavs": 5}, "n_ramp_cavs must be in 0..n_cavs=4"),
+    ({"n_ramp_hdvs": 11}, "n_ramp_hdvs"),
+    ({"n_lanes": 2.5}, "n_lanes must be an integer"),
+    ({"merge_x": 50.0}, "the ramp"),
+    ({"accel_length": 300.0}, "acceleration lane end"),
+    ({"sumo_args": ["--step-length", "1"]}, "sumo_args may not set"),
+])
+def test_bad_arguments_are_named(make_merge_env, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_merge_env(**kwargs)
+
+
+@pytest.mark.parametrize("dep, match", [
+    (Departure("cav", 0, lane=4), "lane 4 out of range 0..3"),
+    (Departure("cav", 0, lane=0, x=20.0), "off the road"),
+    (Departure("cav", 0, lane=0, x=245.0), "off the road"),
+    (Departure("cav", 0, lane=1, x=148.0), "inside the junction between main0 and main1"),
+    (Departure("cav", 0, lane=0, x=149.0), "inside the merge junction"),
+])
+def test_bad_departures_are_named(make_merge_env, dep, match):
+    env = make_merge_env()
+    with pytest.raises(ValueError, match=match):
+        env.reset(options={"departures": [dep]})
+
+
+def _rss_mib():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="needs /proc")
+def test_resets_do_not_grow_memory(make_merge_env):
+    env = make_merge_env()
+    for seed in range(30):
+        env.reset(seed=seed)
+    before = _rss_mib()
+    for seed in range(500):
+        env.reset(seed=seed)
+    assert _rss_mib() - before < 20.0
+
+
+def test_render_draws_the_ramp(make_merge_env):
+    env = make_merge_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 5
