@@ -45,26 +45,15 @@ def run_bare(seeds, max_steps: int):
     import libsumo
     from libsumo import constants as tc
 
-    from gymnasium.utils import seeding
-
     from gitsr.envs import HighwayOffRampEnv
 
-    # the env only to draw the identical scenario (network, options, departures); SUMO is ours
+    # the env only to draw and load the identical scenario (network, options, departures); the loop is ours
     env = HighwayOffRampEnv(cav_control="sumo")
-    started = False
     steps, step_time, reset_time = 0, 0.0, 0.0
     vars_ = (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LANE_ID)
     for seed in seeds:
         t0 = time.perf_counter()
-        env.np_random, _ = seeding.np_random(seed)  # as env.reset(seed=seed) does
-        departures = env._draw_departures()
-        options = env._sumo_options(int(env.np_random.integers(0, 2**31 - 1)))
-        if started:
-            libsumo.load(options)
-        else:
-            libsumo.start(["sumo", *options])
-            started = True
-        env._add_scenario(departures)
+        env.load_scenario(*env.draw_scenario(seed))
         reset_time += time.perf_counter() - t0
         t0 = time.perf_counter()
         for _ in range(max_steps):
@@ -77,8 +66,7 @@ def run_bare(seeds, max_steps: int):
             if not state and libsumo.simulation.getMinExpectedNumber() == 0:
                 break
         step_time += time.perf_counter() - t0
-    libsumo.close()
-    env.close()
+    env.close()  # closes the session's simulation
     return steps, step_time, reset_time
 
 

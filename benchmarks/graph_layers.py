@@ -13,16 +13,13 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 from torch_geometric.data import Batch, Data
 from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv, GATConv, GCNConv, SAGEConv
 
-sys.path.insert(0, str(Path(__file__).parents[1]))
-from tests.helpers import obs_batch  # noqa: E402  (env-layout scenes without SUMO)
+from gitsr.testing import obs_batch  # env-layout scenes without SUMO
 
 PAIRS = {
     "gcn": (lambda i, o: GCNConv(i, o), lambda i, o: DenseGCNConv(i, o)),

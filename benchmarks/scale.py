@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 
-from _common import time_updates
+from gitsr.testing import time_updates
 
 SIZES = [(4, 10, 400.0), (8, 20, 800.0), (16, 40, 1600.0), (32, 80, 3200.0)]
 

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _common import time_updates
+from gitsr.testing import time_updates
 
 RECIPE = Path(__file__).parents[1] / "recipes" / "gitsr.yaml"
 

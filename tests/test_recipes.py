@@ -5,7 +5,7 @@ import torch
 
 from gitsr.cli import lightning_cli
 from gitsr.rl import MADQN, ReplayDataModule
-from tests.helpers import obs_batch
+from gitsr.testing import obs_batch
 
 from gitsr import recipes
 

@@ -198,12 +198,8 @@ class SumoTask(gym.Env):
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; known: ['departures']")
         departures = self._draw_departures() if departures is None else self._check_departures(departures)
-        SumoSession.claim(self)
-        SumoSession.load(self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))))
         self._needs_reset = True
-        self._add_routes()
-        for dep in departures:
-            self._add_vehicle(dep)
+        self.load_scenario(self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))), departures)
 
         C = self.n_cavs
         self._status = np.full(C, CavStatus.ABSENT, np.int64)
@@ -230,6 +226,25 @@ class SumoTask(gym.Env):
         self._needs_reset = False
         obs = self._observe(self._state)
         return obs, {"cav_status": self._status.copy(), "time": libsumo.simulation.getTime()}
+
+    def draw_scenario(self, seed: int) -> tuple[list[str], list[Departure]]:
+        """What ``reset(seed=seed)`` loads: SUMO's options (with the ``--seed`` drawn from the episode
+        seed) and the random departures. With :meth:`load_scenario`, for tools that run the same
+        episodes on SUMO alone (``benchmarks/env_step.py``)."""
+        from gymnasium.utils import seeding
+
+        self.np_random, _ = seeding.np_random(seed)  # as gymnasium's reset(seed=seed) does
+        departures = self._draw_departures()
+        return self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))), departures
+
+    def load_scenario(self, options: list[str], departures: list[Departure]) -> None:
+        """Claim the process's libsumo session, load SUMO with ``options`` and add the task's routes and
+        the ``departures``; the env's own per-step state is not touched (``reset`` does that)."""
+        SumoSession.claim(self)
+        SumoSession.load(options)
+        self._add_routes()
+        for dep in departures:
+            self._add_vehicle(dep)
 
     def _reset_task(self) -> None:
         """Per-episode state of the task (after the vehicles are added)."""

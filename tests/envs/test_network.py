@@ -90,7 +90,7 @@ def test_an_unwritable_default_cache_falls_back_to_a_temporary_folder(tmp_path, 
 
 def test_the_observation_kernel_works_without_a_writable_numba_cache(tmp_path):
     """numba finds no place for its cache (a read-only install and home): compiled per process instead."""
-    code = ("import numpy as np; from tests.helpers import random_obs; "
+    code = ("import numpy as np; from gitsr.testing import random_obs; "
             "print(random_obs(np.random.default_rng(0))['agent_grid'].shape)")
     env = {**os.environ, "NUMBA_CACHE_LOCATOR_CLASSES": "ZipCacheLocator"}  # the only locator, and it never applies
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300,

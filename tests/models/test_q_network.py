@@ -6,7 +6,7 @@ from torch_geometric.nn import DenseGCNConv
 
 from gitsr.encoders import GraphEncoder, SceneTransformer, TokenMLP
 from gitsr.models import FeatureListBranch, GraphBranch, GridBranch, QNetwork
-from tests.helpers import obs_batch, permute_cavs
+from gitsr.testing import obs_batch, permute_cavs
 
 
 def gitsr_net(frame="agent"):

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from gitsr.encoders import SceneTransformer
 from gitsr.models import GridBranch, QNetwork
 from gitsr.rl import MADQN
-from tests.helpers import obs_batch
+from gitsr.testing import obs_batch
 
 
 def module(**kwargs):

@@ -1,7 +1,7 @@
 import torch
 
 from gitsr.rl.transfer import to_device
-from tests.helpers import obs_batch
+from gitsr.testing import obs_batch
 
 
 def test_one_copy_round_trip_keeps_every_tensor_exactly():

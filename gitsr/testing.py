@@ -1,9 +1,15 @@
-"""Observation batches with the env's exact layout, built without SUMO from random scenes."""
+"""Helpers for the tests and the benchmarks (as ``torch_geometric.testing``): observation batches
+with the off-ramp env's exact layout built without SUMO, and a bare DQN update timer."""
+
+import statistics
+import time
 
 import numpy as np
 import torch
 
 from gitsr.envs.observation import ObservationBuilder, SceneGeometry, VehicleState
+
+__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "time_updates"]
 
 GEO = SceneGeometry(road_length=400.0, n_lanes=3, v_max=25.0, n_cavs=4, n_exits=2)
 N_VEHICLES = 14
@@ -37,3 +43,19 @@ def permute_cavs(obs: dict, perm: list[int]) -> dict:
         out[k] = obs[k][:, full]
     out["adjacency"] = obs["adjacency"][:, full][:, :, full]
     return out
+
+
+def time_updates(module, batches: list[dict], skip: int = 10) -> float:
+    """Median seconds of one bare DQN update of ``module`` (a MADQN): TD loss, backward,
+    gradient clipping at 10 and an optimizer step, without Lightning; the first ``skip`` are warm-up."""
+    opt = module.configure_optimizers()
+    times = []
+    for b in batches:
+        t0 = time.perf_counter()
+        loss = module.td_loss(b)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(module.q_network.parameters(), 10.0)
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times[skip:])
