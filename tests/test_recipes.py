@@ -52,3 +52,31 @@ def test_a_recipe_by_name_or_by_path_is_the_same(tmp_path):
     by_name = lightning_cli(["--config", "madqn", "--trainer.logger=false"], run=False)
     by_path = lightning_cli(["--config", str(recipes.FOLDER / "madqn.yaml"), "--trainer.logger=false"], run=False)
     assert by_name.config == by_path.config
+
+
+SETTINGS = {
+    "n_hdvs=6": ("gitsr/HighwayOffRamp-v0", {"n_hdvs": 6}),
+    "n_lanes=4": ("gitsr/HighwayOffRamp-v0", {"n_lanes": 4}),
+    "n_cavs=8": ("gitsr/HighwayOffRamp-v0", {"n_cavs": 8}),
+    "merge": ("gitsr/HighwayMerge-v0", {}),
+}
+
+
+@pytest.mark.parametrize("setting", SETTINGS)
+@pytest.mark.parametrize("recipe", [p.stem for p in RECIPES])
+def test_every_recipe_trains_unchanged_on_other_env_arguments_and_the_merge_task(recipe, setting, tmp_path):
+    """The recipe file as shipped, only data.env_id / data.env_kwargs changed: a real short fit on SUMO."""
+    env_id, kwargs = SETTINGS[setting]
+    cli = lightning_cli(["--config", recipe, "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
+                         "--trainer.max_epochs=1", "--trainer.enable_progress_bar=false",
+                         "--trainer.enable_model_summary=false", "--trainer.enable_checkpointing=false",
+                         f"--data.env_id={env_id}", f"--data.env_kwargs={kwargs}", "--data.warmup_steps=40",
+                         "--data.buffer_size=500", "--data.batch_size=8", "--data.epsilon_decay_steps=50"],
+                        run=False)
+    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    assert cli.trainer.global_step > 0 and cli.datamodule.episodes == 1
+    n_cavs = kwargs.get("n_cavs", 4)
+    assert cli.model.q_network.n_actions == 9 and cli.datamodule.env is None  # closed after the fit
+    stored = {k: torch.from_numpy(v[:2]) for k, v in cli.datamodule.buffer.obs.items()}  # two real observations
+    q = cli.model.q_network(stored)
+    assert q.shape == (2, n_cavs, 9) and torch.isfinite(q).all()
