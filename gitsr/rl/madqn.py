@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from lightning.pytorch.cli import OptimizerCallable
 from torch import Tensor, nn
 
-from gitsr.rl.transfer import to_device
+from gitsr.rl.device import to_device
 
 __all__ = ["MADQN"]
 
