@@ -31,7 +31,10 @@ evaluate: $(STAMP)
 	$(BIN)/gitsr evaluate --policy random --episodes 20 --seed 0 --output runs/eval-random.json
 	$(BIN)/gitsr evaluate --policy sumo --episodes 20 --seed 0 --output runs/eval-sumo.json
 
+# lint, type-check, then the tests (CI runs this)
 test: $(STAMP)
+	$(BIN)/ruff check gitsr tests benchmarks
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

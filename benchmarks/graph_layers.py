@@ -56,12 +56,12 @@ def main() -> None:
         s1, s2 = sparse_cls(10, 128), sparse_cls(128, 128)
         d1, d2 = dense_cls(10, 128), dense_cls(128, 128)
 
-        def sparse():
+        def sparse(s1=s1, s2=s2):
             batch = Batch.from_data_list(graphs)  # per update: the replay buffer holds padded arrays
             h = torch.relu(s2(torch.relu(s1(batch.x, batch.edge_index)), batch.edge_index))
             h.sum().backward()
 
-        def dense():
+        def dense(d1=d1, d2=d2):
             h = torch.relu(d2(torch.relu(d1(x, adj, mask)), adj, mask))
             h.sum().backward()
 

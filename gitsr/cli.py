@@ -34,7 +34,8 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
     """LightningCLI over :class:`~gitsr.rl.MADQN` and :class:`~gitsr.rl.ReplayDataModule`.
 
     Trainer defaults: 3000 epochs (= training episodes), gradient clipping at 10 and ``last.ckpt``
-    every 10 episodes and after the last (:class:`~gitsr.rl.checkpoint.EpisodeCheckpoint`). The recipes log to W&B in offline mode under ``runs/``
+    every 10 episodes and after the last (:class:`~gitsr.rl.checkpoint.EpisodeCheckpoint`). The recipes log to W&B
+    in offline mode under ``runs/``
     (``wandb sync runs/wandb/offline-run-*`` uploads later). Each run's config is saved next to
     its checkpoints (``runs/gitsr/<run id>/`` for W&B), so runs never collide. ``run=False`` only
     builds the model, datamodule and trainer (no subcommand in ``args`` then).
@@ -142,7 +143,8 @@ def _render(args: argparse.Namespace) -> None:
     if args.wandb:
         from gitsr.evaluation import log_video_to_wandb
 
-        result["wandb_run"] = log_video_to_wandb(args.output, args.checkpoint, caption=f"{result['policy']} seed {args.seed}")
+        caption = f"{result['policy']} seed {args.seed}"
+        result["wandb_run"] = log_video_to_wandb(args.output, args.checkpoint, caption=caption)
     print(json.dumps(result, indent=2))
 
 

@@ -8,7 +8,8 @@ import numpy as np
 
 from gitsr.envs.actions import KEEP, N_ACTIONS
 
-__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "ResolvedPolicy", "REFERENCE_POLICIES", "run_episodes", "summarize", "resolve_policy", "evaluate",
+__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "ResolvedPolicy", "REFERENCE_POLICIES", "run_episodes",
+           "summarize", "resolve_policy", "evaluate",
            "render_episode", "write_video", "log_video_to_wandb", "check_output", "METRICS"]
 
 METRICS = ("success_rate", "collisions", "mean_speed", "return")
@@ -142,6 +143,13 @@ def check_output(output: str | None) -> None:
         raise ValueError(f"cannot write the output {output!r}: {exc.strerror or exc}") from None
 
 
+def _n_cavs(env) -> int:
+    """CAVs of an env: the length of its MultiDiscrete action."""
+    shape = env.action_space.shape
+    assert shape is not None
+    return int(shape[0])
+
+
 def _check_seeds(seed: int, episodes: int) -> None:
     from gitsr.rl.data import TRAIN_SEED_OFFSET
 
@@ -165,7 +173,7 @@ def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes:
     name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
     env = gym.make(env_id, **env_kwargs)
     try:
-        act = make_policy(env.action_space.shape[0], seed)
+        act = make_policy(_n_cavs(env), seed)
         per_episode = run_episodes(env, act, range(seed, seed + episodes))
     finally:
         env.close()
@@ -193,9 +201,9 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
     name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
     env = gym.make(env_id, **env_kwargs, render_mode="rgb_array")
     try:
-        act = make_policy(env.action_space.shape[0], seed)
+        act = make_policy(_n_cavs(env), seed)
         obs, _ = env.reset(seed=seed)
-        frames = [env.render()]
+        frames: list[Any] = [env.render()]
         steps = 0
         while True:
             obs, _, terminated, truncated, info = env.step(act(obs))
@@ -261,7 +269,7 @@ def log_video_to_wandb(video: str, checkpoint: str | None = None, save_dir: str 
     run = wandb.init(project=project, dir=save_dir, mode="offline", id=run_id, resume="allow" if run_id else None,
                      job_type="render")
     try:
-        fmt = Path(video).suffix.lower().lstrip(".")
+        fmt: Any = Path(video).suffix.lower().lstrip(".")  # "gif" or "mp4"
         run.log({"episode_video": wandb.Video(video, caption=caption, format=fmt)})
         return run.dir.rsplit("/files", 1)[0]
     finally:

@@ -9,7 +9,8 @@ from __future__ import annotations
 ENV_ID = "gitsr/HighwayOffRamp-v0"
 MERGE_ENV_ID = "gitsr/HighwayMerge-v0"
 
-__all__ = ["ENV_ID", "MERGE_ENV_ID", "HighwayOffRampEnv", "HighwayMergeEnv", "Departure", "CavStatus", "CavParallelEnv", "HighwayOffRampParallelEnv",
+__all__ = ["ENV_ID", "MERGE_ENV_ID", "HighwayOffRampEnv", "HighwayMergeEnv", "Departure", "CavStatus", "CavParallelEnv",
+           "HighwayOffRampParallelEnv",
            "register_envs"]
 
 

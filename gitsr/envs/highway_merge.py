@@ -134,7 +134,10 @@ def _merge_road(cache_root, **params) -> MergeRoad:
             raise OSError(f"{road.net_file} is missing")
         return road
 
-    return cached_build(cache_root, f"merge-v{_ROAD_VERSION}", params, lambda folder: build_merge_road(folder, **params), load)
+    def build(folder: Path) -> dict:
+        return build_merge_road(folder, **params)
+
+    return cached_build(cache_root, f"merge-v{_ROAD_VERSION}", params, build, load)
 
 
 class HighwayMergeEnv(SumoTask):
@@ -308,7 +311,7 @@ class HighwayMergeEnv(SumoTask):
             if end[a] <= x < start[b]:
                 raise ValueError(f"x={x} lies inside the junction between {a} and {b} ([{end[a]:.1f}, "
                                  f"{start[b]:.1f})); SUMO cannot place a vehicle there")
-        for edge, lanes in (("main2", road.n_lanes), ("main1", road.n_lanes + 1), ("main0", road.n_lanes)):
+        for edge in ("main2", "main1", "main0"):
             if x >= start[edge]:
                 if edge == "main1":
                     return edge, row, x - start[edge]
@@ -321,7 +324,7 @@ class HighwayMergeEnv(SumoTask):
         import libsumo
 
         libsumo.route.add("ramp", ["ramp", "main1", "main2"])
-        for k, edge in enumerate(("main0", "main1", "main2")):
+        for k in range(3):
             libsumo.route.add(f"main_from{k}", ["main0", "main1", "main2"][k:])
 
     def _add_vehicle(self, dep: Departure) -> None:
@@ -359,7 +362,8 @@ class HighwayMergeEnv(SumoTask):
         if row is None:
             raise RuntimeError(f"{vid} is on lane {lane_id!r}, which is not on the merge road")
         if k < self.n_cavs:
-            if lane_id == "main1_0" and self._lane_pos(vid) >= self.network.accel_end - self.network.edge_start["main1"] - _END_MARGIN:
+            road = self.network
+            if lane_id == "main1_0" and self._lane_pos(vid) >= road.accel_end - road.edge_start["main1"] - _END_MARGIN:
                 self._status[k] = CavStatus.LEFT_END  # at the end of the acceleration lane: could not merge
                 self._remove(vid)
                 return None

@@ -40,8 +40,9 @@ class CavParallelEnv(ParallelEnv):
     **Reward**: the env's reward is a team reward (speed, collisions and intention summed
     over all CAVs); every agent in the step gets it. Its terms are in each agent's info.
 
-    **Infos** per agent: ``status`` (a :class:`~gitsr.envs.CavStatus` code), ``reward_speed``,
-    ``reward_collision``, ``reward_intention``; at the episode's end also ``metrics``.
+    **Infos** per agent: ``status`` (a :class:`~gitsr.envs.CavStatus` code) and the env's named
+    reward terms (``reward_speed``, ``reward_collision``, and the task's own, e.g.
+    ``reward_intention`` or ``reward_merge``); at the episode's end also ``metrics``.
 
     Args:
         env: the gymnasium env (e.g. a :class:`~gitsr.envs.HighwayOffRampEnv`).
@@ -50,20 +51,21 @@ class CavParallelEnv(ParallelEnv):
     metadata = {"name": "gitsr_cavs_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
 
     def __init__(self, env: gym.Env) -> None:
-        self.env = env
+        self.env: Any = env
         self.render_mode = getattr(env, "render_mode", None)
-        n = int(env.action_space.shape[0])
+        wrapped: Any = env
+        n = int(wrapped.action_space.shape[0])
         self.possible_agents = [f"cav{i}" for i in range(n)]
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        shared = {k: s for k, s in env.observation_space.spaces.items() if k not in PER_AGENT_KEYS}
+        shared = {k: s for k, s in wrapped.observation_space.spaces.items() if k not in PER_AGENT_KEYS}
         self._observation_spaces = {}
         for i, agent in enumerate(self.possible_agents):
-            own = {k: spaces.Box(env.observation_space[k].low[i], env.observation_space[k].high[i],
-                                 dtype=env.observation_space[k].dtype)
-                   for k in PER_AGENT_KEYS if k in env.observation_space.spaces}
+            own = {k: spaces.Box(wrapped.observation_space[k].low[i], wrapped.observation_space[k].high[i],
+                                 dtype=wrapped.observation_space[k].dtype)
+                   for k in PER_AGENT_KEYS if k in wrapped.observation_space.spaces}
             self._observation_spaces[agent] = spaces.Dict({**own, **shared, "agent_index": spaces.Discrete(n)})
-        self._action_spaces = {a: spaces.Discrete(int(env.action_space.nvec[i]))
+        self._action_spaces = {a: spaces.Discrete(int(wrapped.action_space.nvec[i]))
                                for i, a in enumerate(self.possible_agents)}
 
     def observation_space(self, agent: str) -> spaces.Dict:
@@ -99,10 +101,10 @@ class CavParallelEnv(ParallelEnv):
             raise ValueError(f"step needs one action for each agent in env.agents {self.agents}; "
                              f"missing {missing}, not agents now {unknown}")
         joint = np.full(len(self.possible_agents), KEEP, np.int64)  # for CAVs that are not agents: ignored
-        for agent, a in actions.items():
-            value, n = np.asarray(a), self._action_spaces[agent].n
-            if value.shape != () or value.dtype.kind not in "iu" or not 0 <= int(value) < n:
-                raise ValueError(f"action of {agent} must be an integer in 0..{n - 1}, got {a!r}")
+        for agent, act in actions.items():
+            value, n_actions = np.asarray(act), int(self._action_spaces[agent].n)
+            if value.shape != () or value.dtype.kind not in "iu" or not 0 <= int(value) < n_actions:
+                raise ValueError(f"action of {agent} must be an integer in 0..{n_actions - 1}, got {act!r}")
             joint[self._index[agent]] = int(value)
         obs, reward, terminated, truncated, info = self.env.step(joint)
         status = info["cav_status"]
@@ -111,7 +113,7 @@ class CavParallelEnv(ParallelEnv):
         terminations = {a: done[a] or terminated for a in agents}
         truncations = {a: truncated and not done[a] for a in agents}
         rewards = {a: float(reward) for a in agents}
-        terms = {k: info[k] for k in ("reward_speed", "reward_collision", "reward_intention") if k in info}
+        terms = {k: v for k, v in info.items() if k.startswith("reward_")}  # the task's named reward terms
         infos = {a: {"status": int(status[self._index[a]]), **terms} for a in agents}
         if "metrics" in info:
             for a in agents:
@@ -138,4 +140,4 @@ class HighwayOffRampParallelEnv(CavParallelEnv):
         super().__init__(HighwayOffRampEnv(**kwargs))
 
 
-HighwayOffRampParallelEnv.__init__.__signature__ = inspect.signature(HighwayOffRampEnv.__init__)
+HighwayOffRampParallelEnv.__init__.__signature__ = inspect.signature(HighwayOffRampEnv.__init__)  # type: ignore[attr-defined]

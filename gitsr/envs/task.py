@@ -66,6 +66,13 @@ class SumoTask(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
+    # set by the task before _setup (see the class docstring)
+    network: Any
+    _vtypes: Path
+    n_cav_types: int
+    _cav_vtype: tuple[int, ...]
+    reward_weights: dict[str, float]
+
     # ------------------------------------------------------------------ set-up
     def _common_args(self, n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                      accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells) -> None:
@@ -295,7 +302,7 @@ class SumoTask(gym.Env):
             gym.logger.warn("render() needs render_mode='rgb_array'")
             return None
         state = self._state
-        vehicles = [(state.x[k], self._y[k], state.length[k], self._colour(k)) for k in np.flatnonzero(state.present)]
+        vehicles = [(state.x[k], self._y[k], state.length[k], self._colour(int(k))) for k in np.flatnonzero(state.present)]
         return self._renderer.frame(vehicles, self._crashes, self._caption())
 
     def _make_renderer(self):

@@ -99,10 +99,10 @@ class ExperimentConfig:
         cfg = cls(**data)
         if not cfg.recipes or not cfg.seeds:
             raise ValueError(f"{path}: recipes and seeds must not be empty")
-        known = ["random", "sumo", "keep"]
-        bad = [r for r in cfg.references if r not in known]
+        policies = ["random", "sumo", "keep"]
+        bad = [r for r in cfg.references if r not in policies]
         if bad:
-            raise ValueError(f"{path}: unknown reference policies {bad}; known: {known}")
+            raise ValueError(f"{path}: unknown reference policies {bad}; known: {policies}")
         for recipe in cfg.recipes:
             cfg.recipe_path(recipe)  # fails early, naming the recipe
         names: dict[str, str] = {}
@@ -186,8 +186,6 @@ def _trial_config(folder: Path, trial: Trial) -> dict:
             {"class_path": "lightning.pytorch.loggers.CSVLogger",
              "init_args": {"save_dir": str(folder), "name": "csv", "version": 0}},
         ],
-        "callbacks": [{"class_path": "gitsr.rl.checkpoint.EpisodeCheckpoint",
-                       "init_args": {"dirpath": str(folder / "checkpoints")}}],
     }}
 
 
@@ -213,7 +211,10 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
     (folder / "trial.yaml").write_text(yaml.safe_dump(_trial_config(folder, trial)))
     args = [sys.executable, "-m", "gitsr.cli", "fit", "--config", str(cfg.recipe_path(trial.recipe)),
             "--config", str(folder / "trial.yaml"), f"--seed_everything={trial.seed}", f"--data.seed={trial.seed}",
-            f"--torch_threads={cfg.cpus_per_trial}"]
+            f"--torch_threads={cfg.cpus_per_trial}",
+            # appended on the command line, so that a recipe's own callbacks (e.g. InitFromCheckpoint) stay
+            "--trainer.callbacks+=gitsr.rl.checkpoint.EpisodeCheckpoint",
+            f"--trainer.callbacks.dirpath={folder / 'checkpoints'}"]
     args += [f"--{k}={v}" for k, v in cfg.overrides.items()]
     env = {**os.environ, "OMP_NUM_THREADS": str(cfg.cpus_per_trial)}
     start = time.time()

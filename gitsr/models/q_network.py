@@ -55,15 +55,15 @@ class QNetwork(nn.Module):
         self.branches = nn.ModuleList(branches)
         self.fusion = fusion if fusion is not None else ConcatFusion()
         self.n_actions = n_actions
-        width = self.fusion.out_dim([b.out_dim for b in branches])
+        width = self.fusion.out_dim([b.out_dim for b in branches])  # type: ignore[operator]
         layers: list[nn.Module] = []
-        for a, b in zip([width, *head_hidden], head_hidden):
-            layers += [nn.Linear(a, b), nn.ReLU()]
+        for a, h in zip([width, *head_hidden], head_hidden):
+            layers += [nn.Linear(a, h), nn.ReLU()]
         layers.append(nn.Linear(head_hidden[-1] if head_hidden else width, n_actions))
         self.head = nn.Sequential(*layers)
         keys = {"agent_mask"}
-        for b in branches:
-            keys.update(b.obs_keys)
+        for branch in branches:
+            keys.update(getattr(branch, "obs_keys"))
         self.obs_keys = tuple(sorted(keys))
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:

@@ -115,7 +115,7 @@ def load_module(path: str | os.PathLike, map_location: str = "cpu"):
 
     data = load_checkpoint(path, map_location)
     try:
-        module = MADQN.load_from_checkpoint(path, map_location=map_location, weights_only=True)
+        module = MADQN.load_from_checkpoint(str(path), map_location=map_location, weights_only=True)
     except (RuntimeError, ValueError, TypeError, KeyError) as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise NotACheckpointError(f"{path}: its model could not be rebuilt: {reason[:300]}") from None
@@ -144,7 +144,7 @@ class EpisodeCheckpoint(ModelCheckpoint):
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         done = trainer.current_epoch + 1
         if done % self.every_n_episodes == 0 or done >= (trainer.max_epochs or 0) or trainer.should_stop:
-            trainer.save_checkpoint(os.path.join(self.dirpath, f"{self.CHECKPOINT_NAME_LAST}{self.FILE_EXTENSION}"),
+            trainer.save_checkpoint(os.path.join(str(self.dirpath), f"{self.CHECKPOINT_NAME_LAST}{self.FILE_EXTENSION}"),
                                     weights_only=False)  # the full training state, for resuming
 
     def on_validation_end(self, trainer, pl_module) -> None:

@@ -41,7 +41,7 @@ class EpisodeStream(IterableDataset):
         if dm.num_envs > 1:
             yield from self._iter_workers()
             return
-        module = dm.trainer.lightning_module
+        module = dm.module
         env, buffer = dm.env, dm.buffer
         obs, _ = env.reset(seed=dm.next_episode_seed())
         steps, start = 0, time.perf_counter()
@@ -65,7 +65,7 @@ class EpisodeStream(IterableDataset):
     def _iter_workers(self) -> Iterator[dict]:
         dm = self.dm
         if not dm.finished:
-            module = dm.trainer.lightning_module
+            module = dm.module
             workers, buffer, obs, steps = dm.workers, dm.buffer, dm.worker_obs, dm.worker_steps
             start_steps, start = dm.env_steps, time.perf_counter()
             while not dm.finished:
@@ -151,12 +151,12 @@ class ReplayDataModule(L.LightningDataModule):
         self.batch_size, self.buffer_size, self.warmup_steps = batch_size, buffer_size, warmup_steps
         self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps = epsilon_start, epsilon_end, epsilon_decay_steps
         self.train_every, self.seed, self.num_envs = train_every, seed, num_envs
-        self.env = None
-        self.workers = None  # EnvWorkers, with num_envs > 1
+        self.env: Any = None  # the gymnasium env, built by make_env()
+        self.workers: Any = None  # EnvWorkers, with num_envs > 1
         self.worker_obs: list[dict] = []
         self.worker_steps: list[int] = []
         self.finished: list[dict] = []  # episodes over and not yet an epoch's (num_envs > 1)
-        self.buffer: ReplayBuffer | None = None
+        self.buffer: Any = None  # a ReplayBuffer, built in setup() once the network's keys are known
         self.env_steps = 0  # training env steps (not warm-up): the epsilon schedule's clock
         self.episodes = 0
         self.rng = np.random.default_rng(seed)  # exploration
@@ -171,6 +171,13 @@ class ReplayDataModule(L.LightningDataModule):
 
     def next_episode_seed(self) -> int:
         return int(self.seed_rng.integers(TRAIN_SEED_OFFSET, 2 * TRAIN_SEED_OFFSET))
+
+    @property
+    def module(self) -> Any:
+        """The MADQN being trained (it acts for the env)."""
+        if self.trainer is None:
+            raise RuntimeError("the datamodule is not attached to a Trainer")
+        return self.trainer.lightning_module
 
     def make_env(self) -> gym.Env:
         """The training env (built once; SUMO itself starts on its first reset)."""
@@ -190,7 +197,7 @@ class ReplayDataModule(L.LightningDataModule):
         import torch
 
         env = self.make_env()
-        space = env.observation_space
+        space: Any = env.observation_space
         missing = [k for k in module.obs_keys if k not in space.spaces]
         if missing:
             raise ValueError(f"the network reads observation keys {missing} that {self.env_id} does not have "
@@ -200,14 +207,14 @@ class ReplayDataModule(L.LightningDataModule):
         module.materialize(obs)
 
     def setup(self, stage: str) -> None:
-        self.check_model(self.trainer.lightning_module)  # also when built in Python, not by gitsr fit
+        self.check_model(self.module)  # also when built in Python, not by gitsr fit
         if self.num_envs > 1 and self.workers is None:
             from gitsr.rl.workers import EnvWorkers
 
             self.env.close()  # spaces only: the workers run the simulations
             self.workers = EnvWorkers(self.env_id, self.env_kwargs, self.num_envs)
         if self.buffer is None:
-            keys = self.trainer.lightning_module.obs_keys
+            keys = self.module.obs_keys
             self.buffer = ReplayBuffer(self.buffer_size, self.env.observation_space, keys,
                                        n_agents=self.env.action_space.shape[0], seed=self.seed)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 import lightning as L
 import numpy as np
@@ -70,11 +71,12 @@ class MADQN(L.LightningModule):
         self.optimizer_factory = optimizer
         self.gamma, self.double_dqn = gamma, double_dqn
         self.target_sync_every, self.huber_delta = target_sync_every, huber_delta
-        self._loss_sum, self._loss_count = 0.0, 0  # training loss since it was last logged
+        self._loss_sum: Any = 0.0  # training loss since it was last logged (a tensor once added to)
+        self._loss_count = 0
 
     @property
     def obs_keys(self) -> tuple[str, ...]:
-        return tuple(self.q_network.obs_keys)
+        return tuple(getattr(self.q_network, "obs_keys"))
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:
         return self.q_network(obs)
@@ -93,7 +95,7 @@ class MADQN(L.LightningModule):
         ``N = 1`` they are those of :meth:`act`.
         """
         shape = obs["agent_mask"].shape
-        n_actions = self.q_network.n_actions
+        n_actions = int(getattr(self.q_network, "n_actions"))
         explore = rng.random(shape) < epsilon
         action = rng.integers(0, n_actions, shape)
         if not explore.all():
@@ -133,7 +135,7 @@ class MADQN(L.LightningModule):
         # (Lightning writes when (global_step + 1) % log_every_n_steps == 0), with the mean loss since the last
         self._loss_sum = self._loss_sum + loss.detach()
         self._loss_count += 1
-        every = max(self.trainer.log_every_n_steps, 1)
+        every = max(int(getattr(self.trainer, "log_every_n_steps", 1)), 1)
         if (self.global_step + 1) % every == 0:
             self.log("train/loss", self._loss_sum / self._loss_count, on_step=True, on_epoch=False, prog_bar=True,
                      batch_size=batch["reward"].shape[0])

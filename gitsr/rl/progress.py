@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from typing import IO, Optional
+from typing import IO, Any, Optional
 
 from lightning.pytorch.callbacks.progress.progress_bar import ProgressBar
 
@@ -30,7 +30,8 @@ class RunProgressBar(ProgressBar):
         super().__init__()
         self.stream, self.force = stream, force
         self._enabled = True
-        self.bar = None
+        self.bar: Any = None
+        self._warm: Any = None
 
     def disable(self) -> None:
         self._enabled = False

@@ -167,7 +167,7 @@ class EnvWorkers:
         return results
 
     def close(self) -> None:
-        for i, (proc, conn) in enumerate(zip(self._procs, self._conns)):
+        for proc, conn in zip(self._procs, self._conns):
             if conn is not None:
                 try:
                     conn.send(("close", None))

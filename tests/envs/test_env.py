@@ -8,7 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import gitsr
-from gitsr.envs import CavStatus, Departure, HighwayOffRampEnv
+from gitsr.envs import CavStatus, Departure
 
 KEEP, LEFT, RIGHT = 4, 1, 7  # (lat, lon) = (keep, maintain), (left, maintain), (right, maintain)
 

@@ -60,8 +60,8 @@ def test_frozen_encoders_do_not_move_in_training(tmp_path):
     opt.step()
     for k, v in frozen.items():
         torch.testing.assert_close(target.state_dict()[k], v)
-    assert not torch.equal(target.state_dict()["q_network.branches.0.encoder.embed.weight"],
-                           weights(source, "q_network.branches.0.encoder.embed")["q_network.branches.0.encoder.embed.weight"])
+    key = "q_network.branches.0.encoder.embed.weight"  # not frozen: it moved away from the source's
+    assert not torch.equal(target.state_dict()[key], source.state_dict()[key])
 
 
 def test_shapes_that_do_not_fit_are_named_or_skipped(tmp_path):
