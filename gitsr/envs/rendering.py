@@ -45,7 +45,7 @@ class TopDownRenderer:
         return (int(np.ceil((x1 - x0) * self.scale)) + 2 * self.margin,
                 int(np.ceil((y1 - y0) * self.scale)) + 2 * self.margin + self.header)
 
-    def _px(self, x: float, y: float) -> tuple[float, float]:
+    def to_pixels(self, x: float, y: float) -> tuple[float, float]:
         x0, _, _, y1 = self.bounds
         return (x - x0) * self.scale + self.margin, (y1 - y) * self.scale + self.margin + self.header
 
@@ -61,16 +61,16 @@ class TopDownRenderer:
         draw = ImageDraw.Draw(image)
         road = max(int(round(self.lane_width * self.scale)), 1)
         for shape in self.lane_shapes:
-            draw.line([self._px(*p) for p in shape], fill=_ROAD, width=road + 1)
+            draw.line([self.to_pixels(*p) for p in shape], fill=_ROAD, width=road + 1)
         for shape in self.lane_shapes:  # a thin centre line per lane reads as the lane dividers' midpoints
-            draw.line([self._px(*p) for p in shape], fill=_MARKING, width=1)
+            draw.line([self.to_pixels(*p) for p in shape], fill=_MARKING, width=1)
         half = 0.9  # half a car's width in metres
         for x, y, length, colour in vehicles:
-            (a, b), (c, d) = self._px(x - length, y + half), self._px(x, y - half)
+            (a, b), (c, d) = self.to_pixels(x - length, y + half), self.to_pixels(x, y - half)
             draw.rectangle([a, b, c, d], fill=colour, outline=(20, 20, 20))
         r = 2.5 * self.scale
         for x, y in crashes:
-            px, py = self._px(x, y)
+            px, py = self.to_pixels(x, y)
             draw.line([px - r, py - r, px + r, py + r], fill=_CRASH, width=2)
             draw.line([px - r, py + r, px + r, py - r], fill=_CRASH, width=2)
         if text:

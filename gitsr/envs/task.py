@@ -305,6 +305,11 @@ class SumoTask(gym.Env):
         vehicles = [(state.x[k], self._y[k], state.length[k], self._colour(int(k))) for k in np.flatnonzero(state.present)]
         return self._renderer.frame(vehicles, self._crashes, self._caption())
 
+    @property
+    def renderer(self):
+        """The :class:`~gitsr.envs.rendering.TopDownRenderer` of ``render_mode="rgb_array"`` (else ``None``)."""
+        return self._renderer
+
     def _make_renderer(self):
         import sumolib
 

@@ -24,10 +24,16 @@ def test_frame_shows_vehicles_in_their_colours_where_they_are(make_env):
                                               Departure("hdv", 0, lane=1, x=50.0)]})
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
-    r = env._renderer
-    for x, y, colour in ((100.0, env._y[0], VEHICLE_COLOURS[1]), (300.0, env._y[1], VEHICLE_COLOURS[2]),
-                         (50.0, env._y[2], VEHICLE_COLOURS["hdv"])):
-        px, py = r._px(x - 2.5, y)  # the middle of the car
+    import sumolib
+
+    net = sumolib.net.readNet(str(env.network.net_file))
+
+    def y(lane):  # the lane's centre line, from the network file
+        return net.getLane(f"main0_{lane}").getShape()[0][1]
+
+    for x, lane, colour in ((100.0, 0, VEHICLE_COLOURS[1]), (300.0, 2, VEHICLE_COLOURS[2]),
+                            (50.0, 1, VEHICLE_COLOURS["hdv"])):
+        px, py = env.renderer.to_pixels(x - 2.5, y(lane))  # the middle of the car
         assert tuple(frame[int(py), int(px)]) == colour
     assert colour_count(frame, VEHICLE_COLOURS[1]) > 20 and colour_count(frame, VEHICLE_COLOURS[2]) > 20
 
