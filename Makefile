@@ -20,11 +20,11 @@ $(STAMP): pyproject.toml
 
 # the main job: train GITSR on the default scenario at paper scale (3000 episodes), W&B offline in runs/
 run: $(STAMP)
-	$(BIN)/gitsr fit --config recipes/gitsr.yaml
+	$(BIN)/gitsr fit --config gitsr
 
 # a few minutes of GITSR training that shows learning
 quick: $(STAMP)
-	$(BIN)/gitsr fit --config recipes/quick.yaml
+	$(BIN)/gitsr fit --config quick
 
 # the reference policies every learned one is compared with
 evaluate: $(STAMP)
