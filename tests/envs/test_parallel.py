@@ -70,3 +70,14 @@ def test_truncation_ends_every_remaining_agent(make_parallel_env):
     for _ in range(3):
         _, _, terms, truncs, infos = env.step({a: 4 for a in env.agents})
     assert env.agents == [] and all(truncs.values()) and "metrics" in next(iter(infos.values()))
+
+
+def test_the_merge_task_has_the_same_view(make_merge_env):
+    from gitsr.envs import CavParallelEnv
+
+    env = CavParallelEnv(make_merge_env())
+    parallel_api_test(env, num_cycles=200)
+    obs, infos = env.reset(seed=3)
+    assert obs["cav0"]["agent_grid"].shape == (4, 51)  # 3 main lanes + the ramp row
+    _, _, _, _, infos = env.step({a: 4 for a in env.agents})
+    assert "reward_merge" in next(iter(infos.values()))
