@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gitsr.envs.actions import KEEP
 from gitsr.evaluation import METRICS
 
 __all__ = ["write_report", "load_trials", "ABLATION_PAIRS"]
@@ -108,15 +109,15 @@ def grid_figure(path: Path, seed: int = 0, step: int = 24) -> None:
         obs, _ = env.reset(seed=seed)
         frame = env.render()
         for _ in range(step):  # drive a while, keeping the last step at which some CAV is on the road
-            nxt, _, terminated, truncated, _ = env.step([4] * env.n_cavs)
+            nxt, _, terminated, truncated, _ = env.step([KEEP] * env.n_cavs)
             if terminated or truncated or not nxt["agent_mask"].any():
                 break
             obs = nxt
             frame = env.render()
         cav = int(np.flatnonzero(obs["agent_mask"])[0])
         x = obs["features"][cav, 0] * env.network.length
-        r = env._renderer
-        lo, hi = r._px(x - env.geometry.perception_range, 0)[0], r._px(x + env.geometry.perception_range, 0)[0]
+        r = env.renderer
+        lo, hi = r.to_pixels(x - env.geometry.perception_range, 0)[0], r.to_pixels(x + env.geometry.perception_range, 0)[0]
     finally:
         env.close()
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(11, 4.2), gridspec_kw={"height_ratios": [1.2, 1]})

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import torch
 from torch import Tensor, nn
 
@@ -63,7 +65,7 @@ class QNetwork(nn.Module):
         self.head = nn.Sequential(*layers)
         keys = {"agent_mask"}
         for branch in branches:
-            keys.update(getattr(branch, "obs_keys"))
+            keys.update(cast(Any, branch).obs_keys)  # checked above: every branch has obs_keys
         self.obs_keys = tuple(sorted(keys))
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:

@@ -63,7 +63,7 @@ class MADQN(L.LightningModule):
         # load_from_checkpoint rebuilds the network from; built in Python the network and optimizer are
         # objects, not hyperparameters: load_from_checkpoint(path, q_network=...) then.
         self.save_hyperparameters(ignore=[] if _from_config() else ["q_network", "optimizer"])
-        self.q_network = q_network
+        self.q_network: Any = q_network  # a QNetwork: obs_keys, n_actions
         self.target_network = copy.deepcopy(q_network)
         self._lazy = _has_lazy(q_network)  # lazy layers (in_dim: null): widths set by materialize()
         if not self._lazy:
@@ -76,7 +76,7 @@ class MADQN(L.LightningModule):
 
     @property
     def obs_keys(self) -> tuple[str, ...]:
-        return tuple(getattr(self.q_network, "obs_keys"))
+        return tuple(self.q_network.obs_keys)
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:
         return self.q_network(obs)
@@ -95,7 +95,7 @@ class MADQN(L.LightningModule):
         ``N = 1`` they are those of :meth:`act`.
         """
         shape = obs["agent_mask"].shape
-        n_actions = int(getattr(self.q_network, "n_actions"))
+        n_actions = int(self.q_network.n_actions)
         explore = rng.random(shape) < epsilon
         action = rng.integers(0, n_actions, shape)
         if not explore.all():
