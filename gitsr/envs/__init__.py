@@ -1,7 +1,8 @@
-"""The SUMO highway off-ramp environment and its building blocks.
+"""The driving tasks on SUMO (one file each) and their building blocks (``sumo``, ``task``,
+``observation``, ``actions``).
 
-``HighwayOffRampEnv`` is imported lazily so that ``import gitsr`` loads neither
-libsumo nor gymnasium's env machinery.
+The envs are imported lazily so that ``import gitsr`` loads neither libsumo nor gymnasium's
+env machinery; ``TASKS`` lists their gymnasium ids and where each is defined.
 """
 
 from __future__ import annotations
@@ -9,24 +10,26 @@ from __future__ import annotations
 ENV_ID = "gitsr/HighwayOffRamp-v0"
 MERGE_ENV_ID = "gitsr/HighwayMerge-v0"
 
-__all__ = ["ENV_ID", "MERGE_ENV_ID", "HighwayOffRampEnv", "HighwayMergeEnv", "Departure", "CavStatus", "CavParallelEnv",
-           "HighwayOffRampParallelEnv",
-           "register_envs"]
+#: gymnasium id -> entry point of every task
+TASKS = {
+    ENV_ID: "gitsr.envs.highway_offramp:HighwayOffRampEnv",
+    MERGE_ENV_ID: "gitsr.envs.highway_merge:HighwayMergeEnv",
+}
+
+__all__ = ["ENV_ID", "MERGE_ENV_ID", "TASKS", "HighwayOffRampEnv", "HighwayMergeEnv", "Departure", "CavStatus",
+           "CavParallelEnv", "HighwayOffRampParallelEnv", "register_envs"]
 
 
 def register_envs() -> None:
-    """Register ``gitsr/HighwayOffRamp-v0`` and ``gitsr/HighwayMerge-v0`` with gymnasium (idempotent)."""
+    """Register every task of ``TASKS`` with gymnasium (idempotent)."""
     import gymnasium
 
-    if ENV_ID not in gymnasium.registry:
-        # The env truncates by itself (max_episode_steps argument): no TimeLimit wrapper on top. No passive
-        # env checker either: after one failed first reset (e.g. refused while another env owns libsumo) it
-        # fails every later step with a TypeError. The tests run gymnasium's full check_env instead.
-        gymnasium.register(id=ENV_ID, entry_point="gitsr.envs.highway_offramp:HighwayOffRampEnv",
-                           disable_env_checker=True)
-    if MERGE_ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=MERGE_ENV_ID, entry_point="gitsr.envs.highway_merge:HighwayMergeEnv",
-                           disable_env_checker=True)
+    for env_id, entry_point in TASKS.items():
+        if env_id not in gymnasium.registry:
+            # A task truncates by itself (max_episode_steps argument): no TimeLimit wrapper on top. No passive
+            # env checker either: after one failed first reset (e.g. refused while another env owns libsumo)
+            # it fails every later step with a TypeError. The tests run gymnasium's full check_env instead.
+            gymnasium.register(id=env_id, entry_point=entry_point, disable_env_checker=True)
 
 
 def __getattr__(name: str):
