@@ -9,7 +9,7 @@ import torch
 
 from gitsr.envs.observation import ObservationBuilder, SceneGeometry, VehicleState
 
-__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "time_updates"]
+__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "time_updates", "rss_mib"]
 
 GEO = SceneGeometry(road_length=400.0, n_lanes=3, v_max=25.0, n_cavs=4, n_exits=2)
 N_VEHICLES = 14
@@ -59,3 +59,11 @@ def time_updates(module, batches: list[dict], skip: int = 10) -> float:
         opt.step()
         times.append(time.perf_counter() - t0)
     return statistics.median(times[skip:])
+
+
+def rss_mib() -> float:
+    """This process's resident memory in MiB (Linux: ``/proc/self/statm``)."""
+    import os
+
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20

@@ -6,48 +6,30 @@ import pytest
 os.environ["WANDB_MODE"] = "disabled"
 
 
-def _closing_factory(tmp_path_factory, cls):
-    """Build ``cls(**kwargs)`` envs with a per-session network cache; close them all after the test."""
-    made = []
-    cache = tmp_path_factory.getbasetemp() / "networks"
+def _env_factory(class_name: str):
+    """A fixture that builds ``gitsr.envs.<class_name>(**kwargs)`` envs with a per-session network cache
+    and closes them after the test (libsumo: one simulation per process)."""
 
-    def make(**kwargs):
-        kwargs.setdefault("network_cache", cache)
-        env = cls(**kwargs)
-        made.append(env)
-        return env
+    @pytest.fixture
+    def make(tmp_path_factory):
+        import gitsr.envs
 
-    return make, made
+        cls, made = getattr(gitsr.envs, class_name), []
+        cache = tmp_path_factory.getbasetemp() / "networks"
 
+        def build(**kwargs):
+            kwargs.setdefault("network_cache", cache)
+            env = cls(**kwargs)
+            made.append(env)
+            return env
 
-@pytest.fixture
-def make_env(tmp_path_factory):
-    """Create HighwayOffRampEnv instances that are closed after the test (libsumo: one per process)."""
-    from gitsr.envs import HighwayOffRampEnv
+        yield build
+        for env in made:
+            env.close()
 
-    make, made = _closing_factory(tmp_path_factory, HighwayOffRampEnv)
-    yield make
-    for env in made:
-        env.close()
-
-
-@pytest.fixture
-def make_parallel_env(tmp_path_factory):
-    """The same for the PettingZoo view, HighwayOffRampParallelEnv."""
-    from gitsr.envs import HighwayOffRampParallelEnv
-
-    make, made = _closing_factory(tmp_path_factory, HighwayOffRampParallelEnv)
-    yield make
-    for env in made:
-        env.close()
+    return make
 
 
-@pytest.fixture
-def make_merge_env(tmp_path_factory):
-    """The same for the on-ramp merge task, HighwayMergeEnv."""
-    from gitsr.envs import HighwayMergeEnv
-
-    make, made = _closing_factory(tmp_path_factory, HighwayMergeEnv)
-    yield make
-    for env in made:
-        env.close()
+make_env = _env_factory("HighwayOffRampEnv")
+make_parallel_env = _env_factory("HighwayOffRampParallelEnv")
+make_merge_env = _env_factory("HighwayMergeEnv")

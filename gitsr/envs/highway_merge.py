@@ -276,17 +276,9 @@ class HighwayMergeEnv(SumoTask):
         return dep.index < n_ramp
 
     # ------------------------------------------------------------------ the task
-    def _draw_departures(self) -> list[Departure]:
-        rng = self.np_random
-        n_slots = int(round(self.depart_window / self.step_length)) + 1
-        deps = []
-        for kind, n in (("hdv", self.n_hdvs), ("cav", self.n_cavs)):
-            for i in range(n):
-                time = float(rng.integers(n_slots)) * self.step_length
-                lane = int(rng.integers(self.network.n_lanes)) + 1
-                dep = Departure(kind, i, time=time, lane=lane)
-                deps.append(Departure(kind, i, time=time, lane=0) if self._on_ramp(dep) else dep)
-        return deps
+    def _start_lane(self, kind: str, index: int, lane: int) -> int:
+        # ramp vehicles start on the ramp (row 0); the others in the drawn main lane (row 1 + lane)
+        return 0 if self._on_ramp(Departure(kind, index)) else lane + 1
 
     def _check_departure(self, dep: Departure) -> None:
         road = self.network

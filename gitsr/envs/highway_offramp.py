@@ -180,16 +180,6 @@ class HighwayOffRampEnv(SumoTask):
                                   grid_cells=int(grid_cells)))
 
     # ------------------------------------------------------------------ the task
-    def _draw_departures(self) -> list[Departure]:
-        rng = self.np_random
-        n_slots = int(round(self.depart_window / self.step_length)) + 1
-        deps = []
-        for kind, n in (("hdv", self.n_hdvs), ("cav", self.n_cavs)):
-            for i in range(n):
-                deps.append(Departure(kind, i, time=float(rng.integers(n_slots)) * self.step_length,
-                                      lane=int(rng.integers(self.network.n_lanes))))
-        return deps
-
     def _check_departure(self, dep: Departure) -> None:
         if not 0 <= dep.lane < self.network.n_lanes:
             raise ValueError(f"departure lane {dep.lane} out of range 0..{self.network.n_lanes - 1}")

@@ -138,7 +138,21 @@ class SumoTask(gym.Env):
 
     # ------------------------------------------------------------------ the task's hooks
     def _draw_departures(self) -> list[Departure]:
-        raise NotImplementedError
+        """The random scenario: every vehicle (HDVs first) draws a departure time on the step grid in
+        ``[0, depart_window]``, then a lane of the road (``_start_lane`` maps it to the task's own)."""
+        rng = self.np_random
+        n_slots = int(round(self.depart_window / self.step_length)) + 1
+        deps = []
+        for kind, n in (("hdv", self.n_hdvs), ("cav", self.n_cavs)):
+            for i in range(n):
+                time = float(rng.integers(n_slots)) * self.step_length
+                lane = int(rng.integers(self.network.n_lanes))
+                deps.append(Departure(kind, i, time=time, lane=self._start_lane(kind, i, lane)))
+        return deps
+
+    def _start_lane(self, kind: str, index: int, lane: int) -> int:
+        """The departure lane of a drawn vehicle (default: the drawn lane of the road)."""
+        return lane
 
     def _check_departure(self, dep: Departure) -> None:
         """Task-specific checks of a hand-made departure (its lane, its position)."""

@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import gitsr
+from gitsr.testing import rss_mib
 from gitsr.envs import CavStatus, Departure
 
 KEEP, LEFT, RIGHT = 4, 1, 7  # (lat, lon) = (keep, maintain), (left, maintain), (right, maintain)
@@ -255,20 +256,15 @@ def test_second_live_env_raises_and_close_is_idempotent(make_env):
         first.reset(seed=0)
 
 
-def _rss_mib():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
 @pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="needs /proc")
 def test_thousand_resets_do_not_grow_memory(make_env):
     env = make_env()
     for seed in range(50):
         env.reset(seed=seed)
-    before = _rss_mib()
+    before = rss_mib()
     for seed in range(1000):
         env.reset(seed=seed)
-    assert _rss_mib() - before < 20.0
+    assert rss_mib() - before < 20.0
 
 
 def test_closing_the_first_env_lets_a_refused_second_one_run():

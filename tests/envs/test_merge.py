@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import gitsr
+from gitsr.testing import rss_mib
 from gitsr.envs import CavStatus, Departure
 from gitsr.envs.actions import KEEP, LAT_LEFT, LON_MAINTAIN, compose
 from gitsr.evaluation import KeepPolicy, RandomPolicy, run_episodes, summarize
@@ -138,20 +139,15 @@ def test_bad_departures_are_named(make_merge_env, dep, match):
         env.reset(options={"departures": [dep]})
 
 
-def _rss_mib():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
 @pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="needs /proc")
 def test_resets_do_not_grow_memory(make_merge_env):
     env = make_merge_env()
     for seed in range(30):
         env.reset(seed=seed)
-    before = _rss_mib()
+    before = rss_mib()
     for seed in range(500):
         env.reset(seed=seed)
-    assert _rss_mib() - before < 20.0
+    assert rss_mib() - before < 20.0
 
 
 def test_render_draws_the_ramp(make_merge_env):
