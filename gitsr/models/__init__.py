@@ -1,6 +1,7 @@
 """Compositions of encoders into Q-networks over the env's observations."""
 
 from gitsr.models.branches import FeatureListBranch, GraphBranch, GridBranch
+from gitsr.models.heads import DuelingHead
 from gitsr.models.q_network import ConcatFusion, QNetwork
 
-__all__ = ["ConcatFusion", "FeatureListBranch", "GraphBranch", "GridBranch", "QNetwork"]
+__all__ = ["ConcatFusion", "DuelingHead", "FeatureListBranch", "GraphBranch", "GridBranch", "QNetwork"]

@@ -39,6 +39,8 @@ class QNetwork(nn.Module):
         head_hidden: hidden widths of the Q head (default ``(256,)``).
         n_actions: actions per CAV (default ``9``).
         fusion: combines the branch embeddings (default :class:`ConcatFusion`).
+        head: the Q head, replacing the MLP of ``head_hidden`` (e.g. a
+            :class:`~gitsr.models.DuelingHead`; default ``None``: the MLP).
 
     Shapes:
         - **input:** the observation dictionary, batched: at least the keys in ``obs_keys``
@@ -47,7 +49,7 @@ class QNetwork(nn.Module):
     """
 
     def __init__(self, branches: list[nn.Module], head_hidden: tuple[int, ...] | list[int] = (256,),
-                 n_actions: int = 9, fusion: nn.Module | None = None) -> None:
+                 n_actions: int = 9, fusion: nn.Module | None = None, head: nn.Module | None = None) -> None:
         super().__init__()
         if not branches:
             raise ValueError("QNetwork needs at least one branch")
@@ -57,12 +59,16 @@ class QNetwork(nn.Module):
         self.branches = nn.ModuleList(branches)
         self.fusion = fusion if fusion is not None else ConcatFusion()
         self.n_actions = n_actions
-        width = self.fusion.out_dim([b.out_dim for b in branches])  # type: ignore[operator]
-        layers: list[nn.Module] = []
-        for a, h in zip([width, *head_hidden], head_hidden):
-            layers += [nn.Linear(a, h), nn.ReLU()]
-        layers.append(nn.Linear(head_hidden[-1] if head_hidden else width, n_actions))
-        self.head = nn.Sequential(*layers)
+        if head is None:
+            width = self.fusion.out_dim([b.out_dim for b in branches])  # type: ignore[operator]
+            layers: list[nn.Module] = []
+            for a, h in zip([width, *head_hidden], head_hidden):
+                layers += [nn.Linear(a, h), nn.ReLU()]
+            layers.append(nn.Linear(head_hidden[-1] if head_hidden else width, n_actions))
+            head = nn.Sequential(*layers)
+        elif (head_actions := getattr(head, "n_actions", n_actions)) != n_actions:
+            raise ValueError(f"the head gives {head_actions} actions, the QNetwork {n_actions}")
+        self.head = head
         keys = {"agent_mask"}
         for branch in branches:
             keys.update(cast(Any, branch).obs_keys)  # checked above: every branch has obs_keys

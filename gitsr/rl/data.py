@@ -10,6 +10,7 @@ import lightning as L
 import numpy as np
 from torch.utils.data import DataLoader, IterableDataset
 
+from gitsr.rl.nstep import NStepWindow
 from gitsr.rl.replay import ReplayBuffer
 
 __all__ = ["ReplayDataModule", "EpisodeStream", "TRAIN_SEED_OFFSET"]
@@ -44,12 +45,13 @@ class EpisodeStream(IterableDataset):
         module = dm.module
         env, buffer = dm.env, dm.buffer
         obs, _ = env.reset(seed=dm.next_episode_seed())
+        dm.new_episode(0)
         steps, start = 0, time.perf_counter()
         while True:
             epsilon = dm.epsilon
             action = module.act(obs, epsilon, dm.rng)
             next_obs, reward, terminated, truncated, info = env.step(action)
-            buffer.add(obs, action, reward, next_obs, terminated)
+            dm.store(0, obs, action, reward, next_obs, terminated, truncated)
             dm.env_steps += 1
             steps += 1
             obs = next_obs
@@ -76,10 +78,11 @@ class EpisodeStream(IterableDataset):
                 for i, result in enumerate(workers.step(actions)):
                     if result is None:  # the worker died and was restarted: its episode is lost
                         obs[i], _ = workers.reset(i, dm.next_episode_seed())
+                        dm.new_episode(i)
                         steps[i] = 0
                         continue
                     next_obs, reward, terminated, truncated, info = result
-                    buffer.add(obs[i], actions[i], reward, next_obs, terminated)
+                    dm.store(i, obs[i], actions[i], reward, next_obs, terminated, truncated)
                     dm.env_steps += 1
                     steps[i] += 1
                     updates += dm.env_steps % dm.train_every == 0
@@ -87,6 +90,7 @@ class EpisodeStream(IterableDataset):
                         dm.finished.append(dict(info["metrics"], epsilon=epsilon, episode_steps=float(steps[i]),
                                                 env_steps=float(dm.env_steps)))
                         next_obs, _ = workers.reset(i, dm.next_episode_seed())
+                        dm.new_episode(i)
                         steps[i] = 0
                     obs[i] = next_obs
                 for _ in range(updates):
@@ -128,16 +132,20 @@ class ReplayDataModule(L.LightningDataModule):
             epsilon schedule and the episode seeds are as with one env, and a run is
             reproducible for a given ``num_envs``. A worker that dies is restarted (with a
             warning); its episode is lost.
+        n_step: steps per return (default ``1``). With more, each stored transition carries
+            ``r_t + gamma r_{t+1} + ... + gamma^{m-1} r_{t+m-1}`` and ``gamma^m`` (``m = n_step``, fewer
+            at an episode's end; :class:`gitsr.rl.nstep.NStepWindow`), with ``gamma`` the model's.
         seed: seeds the episodes (drawn in ``[2**30, 2**31)``), exploration and sampling.
     """
 
     def __init__(self, env_id: str = "gitsr/HighwayOffRamp-v0", env_kwargs: dict[str, Any] | None = None,
                  batch_size: int = 32, buffer_size: int = 1_000_000, warmup_steps: int = 20_000,
                  epsilon_start: float = 0.99, epsilon_end: float = 0.001, epsilon_decay_steps: int = 40_000,
-                 train_every: int = 1, num_envs: int = 1, seed: int = 0) -> None:
+                 train_every: int = 1, num_envs: int = 1, n_step: int = 1, seed: int = 0) -> None:
         super().__init__()
         for name, value in (("batch_size", batch_size), ("buffer_size", buffer_size), ("train_every", train_every),
-                            ("epsilon_decay_steps", epsilon_decay_steps), ("num_envs", num_envs)):
+                            ("epsilon_decay_steps", epsilon_decay_steps), ("num_envs", num_envs),
+                            ("n_step", n_step)):
             if value < 1:
                 raise ValueError(f"{name} must be at least 1, got {value}")
         if buffer_size < batch_size:
@@ -150,7 +158,8 @@ class ReplayDataModule(L.LightningDataModule):
         self.env_id, self.env_kwargs = env_id, dict(env_kwargs or {})
         self.batch_size, self.buffer_size, self.warmup_steps = batch_size, buffer_size, warmup_steps
         self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps = epsilon_start, epsilon_end, epsilon_decay_steps
-        self.train_every, self.seed, self.num_envs = train_every, seed, num_envs
+        self.train_every, self.seed, self.num_envs, self.n_step = train_every, seed, num_envs, n_step
+        self.windows: list[NStepWindow] = []  # per env, with n_step > 1
         self.env: Any = None  # the gymnasium env, built by make_env()
         self.workers: Any = None  # EnvWorkers, with num_envs > 1
         self.worker_obs: list[dict] = []
@@ -216,7 +225,24 @@ class ReplayDataModule(L.LightningDataModule):
         if self.buffer is None:
             keys = self.module.obs_keys
             self.buffer = ReplayBuffer(self.buffer_size, self.env.observation_space, keys,
-                                       n_agents=self.env.action_space.shape[0], seed=self.seed)
+                                       n_agents=self.env.action_space.shape[0], seed=self.seed,
+                                       store_discount=self.n_step > 1)
+        if not self.windows:
+            self.windows = [NStepWindow(self.n_step, self.module.gamma) for _ in range(self.num_envs)]
+
+    def new_episode(self, i: int) -> None:
+        """Env ``i`` starts an episode: its n-step window starts empty."""
+        if self.windows:
+            self.windows[i].clear()
+
+    def store(self, i: int, obs, action, reward: float, next_obs, terminated: bool, truncated: bool) -> None:
+        """A transition of env ``i`` into the buffer: as it is (``n_step=1``), or through its n-step window."""
+        if self.n_step == 1:
+            self.buffer.add(obs, action, reward, next_obs, terminated)
+            return
+        for o, a, ret, nxt, term, discount in self.windows[i].push(obs, action, reward, next_obs, terminated,
+                                                                   truncated):
+            self.buffer.add(o, a, ret, nxt, term, discount=discount)
 
     def warm_up(self) -> None:
         """Fill the buffer to ``warmup_steps`` with uniformly random actions."""
@@ -227,11 +253,12 @@ class ReplayDataModule(L.LightningDataModule):
         report = self.warmup_progress if len(buffer) < target else None
         while len(buffer) < target:
             obs, _ = env.reset(seed=self.next_episode_seed())
+            self.new_episode(0)
             done = False
             while not done and len(buffer) < target:
                 action = self.rng.integers(0, env.action_space.nvec)
                 next_obs, reward, terminated, truncated, _ = env.step(action)
-                buffer.add(obs, action, reward, next_obs, terminated)
+                self.store(0, obs, action, reward, next_obs, terminated, truncated)
                 obs, done = next_obs, terminated or truncated
                 if report is not None and len(buffer) % 250 == 0:
                     report(len(buffer), target)
@@ -247,22 +274,30 @@ class ReplayDataModule(L.LightningDataModule):
         report = self.warmup_progress if len(buffer) < target else None
         if len(buffer) < target:
             obs = [workers.reset(i, self.next_episode_seed())[0] for i in range(workers.n)]
+            for i in range(workers.n):
+                self.new_episode(i)
             nvec = self.env.action_space.nvec
             while len(buffer) < target:
                 actions = self.rng.integers(0, nvec, (workers.n, len(nvec)))
                 for i, result in enumerate(workers.step(actions)):
                     if result is None:
                         obs[i] = workers.reset(i, self.next_episode_seed())[0]
+                        self.new_episode(i)
                         continue
                     next_obs, reward, terminated, truncated, _ = result
                     if len(buffer) < target:
-                        buffer.add(obs[i], actions[i], reward, next_obs, terminated)
+                        self.store(i, obs[i], actions[i], reward, next_obs, terminated, truncated)
                         if report is not None and len(buffer) % 250 == 0:
                             report(len(buffer), target)
-                    obs[i] = workers.reset(i, self.next_episode_seed())[0] if terminated or truncated else next_obs
+                    if terminated or truncated:
+                        next_obs = workers.reset(i, self.next_episode_seed())[0]
+                        self.new_episode(i)
+                    obs[i] = next_obs
         if report is not None:
             report(target, target)
         self.worker_obs = [workers.reset(i, self.next_episode_seed())[0] for i in range(workers.n)]
+        for i in range(workers.n):
+            self.new_episode(i)
         self.worker_steps = [0] * workers.n
 
     def train_dataloader(self) -> DataLoader:

@@ -49,16 +49,21 @@ class MADQN(L.LightningModule):
         gamma: discount (default ``0.9``).
         double_dqn: use double DQN targets (default ``False``).
         target_sync_every: updates between hard target syncs (default ``500``).
+        tau: soft target updates instead: after every update
+            ``target <- tau * online + (1 - tau) * target`` (default ``None``: hard syncs).
         huber_delta: (default ``1.0``).
     """
 
     def __init__(self, q_network: nn.Module, optimizer: OptimizerCallable = torch.optim.Adam, gamma: float = 0.9,
-                 double_dqn: bool = False, target_sync_every: int = 500, huber_delta: float = 1.0) -> None:
+                 double_dqn: bool = False, target_sync_every: int = 500, huber_delta: float = 1.0,
+                 tau: float | None = None) -> None:
         super().__init__()
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
         if target_sync_every < 1:
             raise ValueError(f"target_sync_every must be at least 1, got {target_sync_every}")
+        if tau is not None and not 0.0 < tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {tau}")
         # From a LightningCLI config the hyperparameters are that config (class paths and init args), which
         # load_from_checkpoint rebuilds the network from; built in Python the network and optimizer are
         # objects, not hyperparameters: load_from_checkpoint(path, q_network=...) then.
@@ -70,7 +75,7 @@ class MADQN(L.LightningModule):
             self.target_network.requires_grad_(False)
         self.optimizer_factory = optimizer
         self.gamma, self.double_dqn = gamma, double_dqn
-        self.target_sync_every, self.huber_delta = target_sync_every, huber_delta
+        self.target_sync_every, self.huber_delta, self.tau = target_sync_every, huber_delta, tau
         self._loss_sum: Any = 0.0  # training loss since it was last logged (a tensor once added to)
         self._loss_count = 0
 
@@ -124,7 +129,9 @@ class MADQN(L.LightningModule):
             else:
                 value = q_next.max(-1).values
             alive = next_obs["agent_mask"].bool() & ~batch["terminated"].bool().unsqueeze(-1)
-            target = batch["reward"].to(q.dtype).unsqueeze(-1) + self.gamma * value * alive
+            # n-step batches carry each transition's gamma^m; 1-step ones use gamma
+            discount = batch["discount"].to(q.dtype).unsqueeze(-1) if "discount" in batch else self.gamma
+            target = batch["reward"].to(q.dtype).unsqueeze(-1) + discount * value * alive
         mask = obs["agent_mask"].to(q.dtype)
         loss = F.huber_loss(q, target, reduction="none", delta=self.huber_delta)
         return (loss * mask).sum() / mask.sum().clamp(min=1.0)
@@ -143,8 +150,19 @@ class MADQN(L.LightningModule):
         return loss
 
     def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
-        if self.global_step % self.target_sync_every == 0:
+        if self.tau is not None:
+            self.soft_update(self.tau)
+        elif self.global_step % self.target_sync_every == 0:
             self.sync_target()
+
+    @torch.no_grad()
+    def soft_update(self, tau: float) -> None:
+        """``target <- tau * online + (1 - tau) * target``, parameter by parameter (buffers copied)."""
+        online = dict(self.q_network.named_parameters())
+        for name, p in self.target_network.named_parameters():
+            p.lerp_(online[name], tau)
+        for (_, b_t), (_, b_o) in zip(self.target_network.named_buffers(), self.q_network.named_buffers()):
+            b_t.copy_(b_o)
 
     @torch.no_grad()
     def materialize(self, obs: dict[str, Tensor]) -> None:

@@ -24,10 +24,12 @@ class ReplayBuffer:
         keys: observation keys to store.
         n_agents: actions per transition.
         seed: seed of the sampling generator.
+        store_discount: also keep each transition's bootstrap discount (``discount``, e.g.
+            ``gamma^m`` of an m-step return) and return it in batches (default ``False``).
     """
 
     def __init__(self, capacity: int, observation_space: spaces.Dict, keys: Sequence[str], n_agents: int,
-                 seed: int | None = None) -> None:
+                 seed: int | None = None, store_discount: bool = False) -> None:
         if capacity < 1:
             raise ValueError(f"buffer capacity must be positive, got {capacity}")
         unknown = [k for k in keys if k not in observation_space.spaces]
@@ -45,6 +47,7 @@ class ReplayBuffer:
         self.action = np.zeros((self.capacity, n_agents), np.int64)
         self.reward = np.zeros(self.capacity, np.float32)
         self.terminated = np.zeros(self.capacity, bool)
+        self.discount = np.zeros(self.capacity, np.float32) if store_discount else None
         self.pos = 0
         self.size = 0
         self.rng = np.random.default_rng(seed)
@@ -52,7 +55,8 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs: dict, action: np.ndarray, reward: float, next_obs: dict, terminated: bool) -> None:
+    def add(self, obs: dict, action: np.ndarray, reward: float, next_obs: dict, terminated: bool,
+            discount: float | None = None) -> None:
         i = self.pos
         for k in self.keys:
             self.obs[k][i] = obs[k]
@@ -60,6 +64,10 @@ class ReplayBuffer:
         self.action[i] = action
         self.reward[i] = reward
         self.terminated[i] = terminated
+        if self.discount is not None:
+            if discount is None:
+                raise ValueError("this buffer stores discounts: add(..., discount=...)")
+            self.discount[i] = discount
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -68,10 +76,13 @@ class ReplayBuffer:
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay buffer")
         idx = self.rng.integers(0, self.size, batch_size)
-        return {
+        batch = {
             "obs": {k: torch.from_numpy(self.obs[k][idx]) for k in self.keys},
             "next_obs": {k: torch.from_numpy(self.next_obs[k][idx]) for k in self.keys},
             "action": torch.from_numpy(self.action[idx]),
             "reward": torch.from_numpy(self.reward[idx]),
             "terminated": torch.from_numpy(self.terminated[idx]),
         }
+        if self.discount is not None:
+            batch["discount"] = torch.from_numpy(self.discount[idx])
+        return batch

@@ -105,3 +105,33 @@ def test_mismatched_widths_and_bad_config_are_named():
         QNetwork([TokenMLP(3)])
     with pytest.raises(KeyError, match="agent_grid"):
         gitsr_net()({k: v for k, v in obs.items() if k != "agent_grid"})
+
+
+def test_dueling_head_identities():
+    from gitsr.models import DuelingHead
+
+    torch.manual_seed(0)
+    head = DuelingHead(hidden=[16])
+    x = torch.randn(3, 4, 24)
+    q = head(x)
+    v, a = head.value(x), head.advantage(x)
+    assert q.shape == (3, 4, 9) and v.shape == (3, 4, 1)
+    torch.testing.assert_close(q.mean(-1, keepdim=True), v)  # the mean over actions is the value
+    torch.testing.assert_close(q - q.mean(-1, keepdim=True), a - a.mean(-1, keepdim=True))
+    assert (q.argmax(-1) == a.argmax(-1)).all()  # the greedy action is the advantage's
+
+
+def test_a_recipe_selects_the_dueling_head_by_class_path(tmp_path):
+    from gitsr.cli import lightning_cli
+    from gitsr.models import DuelingHead
+
+    recipe = tmp_path / "dueling.yaml"
+    recipe.write_text("model:\n  q_network:\n    class_path: gitsr.models.QNetwork\n    init_args:\n"
+                      "      branches:\n        - class_path: gitsr.models.FeatureListBranch\n"
+                      "          init_args:\n            encoder: {class_path: gitsr.encoders.TokenMLP}\n"
+                      "      head: {class_path: gitsr.models.DuelingHead, init_args: {hidden: [32]}}\n")
+    cli = lightning_cli(["--config", str(recipe), "--trainer.logger=false"], run=False)
+    assert isinstance(cli.model.q_network.head, DuelingHead)
+    assert cli.model(obs_batch(2)).shape == (2, 4, 9)
+    with pytest.raises(ValueError, match="the head gives 5 actions"):
+        QNetwork([FeatureListBranch(TokenMLP())], head=DuelingHead(n_actions=5))

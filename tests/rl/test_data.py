@@ -71,3 +71,22 @@ def test_check_model_names_a_width_that_does_not_fit_the_env(tmp_path):
             dm.check_model(module(150))
     finally:
         dm.teardown("fit")
+
+
+def test_n_step_transitions_are_stored_with_their_discounts(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from gitsr.cli import lightning_cli
+
+    monkeypatch.chdir(Path(__file__).parents[2])
+    cli = lightning_cli(["--config", "quick", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
+                         "--trainer.max_epochs=2", "--trainer.enable_progress_bar=false",
+                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
+                         "--data.n_step=3"], run=False)
+    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    buf = cli.datamodule.buffer
+    discounts = set(np.round(buf.discount[: len(buf)].astype(np.float64), 6).tolist())
+    gamma = cli.model.gamma
+    assert discounts <= {round(gamma, 6), round(gamma**2, 6), round(gamma**3, 6)}
+    assert round(gamma**3, 6) in discounts  # full windows
+    assert cli.trainer.global_step > 0 and "discount" in buf.sample(4)

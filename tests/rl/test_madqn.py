@@ -120,3 +120,17 @@ def test_a_lazy_network_is_materialized_and_its_target_is_a_copy():
     assert all(not p.requires_grad for p in m.target_network.parameters())
     assert all(p.requires_grad for p in m.q_network.parameters())
     m.configure_optimizers()  # every parameter has its shape now
+
+
+def test_soft_target_update_is_the_weighted_average():
+    m = module(tau=0.25)
+    with torch.no_grad():
+        for p in m.q_network.parameters():
+            p.add_(1.0)  # online moved away from the target copy
+    before = {k: v.clone() for k, v in m.target_network.state_dict().items()}
+    online = m.q_network.state_dict()
+    m.soft_update(0.25)
+    for k, v in m.target_network.state_dict().items():
+        torch.testing.assert_close(v, 0.25 * online[k] + 0.75 * before[k])
+    with pytest.raises(ValueError, match="tau"):
+        module(tau=1.5)
