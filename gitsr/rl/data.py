@@ -11,6 +11,7 @@ import numpy as np
 from torch.utils.data import DataLoader, IterableDataset
 
 from gitsr.rl.nstep import NStepWindow
+from gitsr.rl.prioritized import PrioritizedReplayBuffer
 from gitsr.rl.replay import ReplayBuffer
 
 __all__ = ["ReplayDataModule", "EpisodeStream", "TRAIN_SEED_OFFSET"]
@@ -43,7 +44,7 @@ class EpisodeStream(IterableDataset):
             yield from self._iter_workers()
             return
         module = dm.module
-        env, buffer = dm.env, dm.buffer
+        env = dm.env
         obs, _ = env.reset(seed=dm.next_episode_seed())
         dm.new_episode(0)
         steps, start = 0, time.perf_counter()
@@ -56,7 +57,7 @@ class EpisodeStream(IterableDataset):
             steps += 1
             obs = next_obs
             if dm.env_steps % dm.train_every == 0:
-                yield buffer.sample(dm.batch_size)
+                yield dm.sample()
             if terminated or truncated:
                 break
         dm.episodes += 1
@@ -68,7 +69,7 @@ class EpisodeStream(IterableDataset):
         dm = self.dm
         if not dm.finished:
             module = dm.module
-            workers, buffer, obs, steps = dm.workers, dm.buffer, dm.worker_obs, dm.worker_steps
+            workers, obs, steps = dm.workers, dm.worker_obs, dm.worker_steps
             start_steps, start = dm.env_steps, time.perf_counter()
             while not dm.finished:
                 epsilon = dm.epsilon
@@ -94,7 +95,7 @@ class EpisodeStream(IterableDataset):
                         steps[i] = 0
                     obs[i] = next_obs
                 for _ in range(updates):
-                    yield buffer.sample(dm.batch_size)
+                    yield dm.sample()
             rate = (dm.env_steps - start_steps) / max(time.perf_counter() - start, 1e-9)
             for episode in dm.finished:
                 episode["env_steps_per_s"] = rate  # of all envs together, over the epoch
@@ -135,19 +136,28 @@ class ReplayDataModule(L.LightningDataModule):
         n_step: steps per return (default ``1``). With more, each stored transition carries
             ``r_t + gamma r_{t+1} + ... + gamma^{m-1} r_{t+m-1}`` and ``gamma^m`` (``m = n_step``, fewer
             at an episode's end; :class:`gitsr.rl.nstep.NStepWindow`), with ``gamma`` the model's.
+        prioritized: proportional prioritized replay (default ``False``; :class:`gitsr.rl.prioritized.
+            PrioritizedReplayBuffer`, a sum tree: O(log N) sampling): priority ``|TD error| + eps`` per
+            transition (the mean over its present CAVs), sampling ``p^alpha``, importance weights in the loss.
+        alpha: (default ``0.6``). beta_start: the weights' exponent at the start, annealed linearly to 1
+            over ``beta_steps`` training env steps (defaults ``0.4``, ``100_000``).
         seed: seeds the episodes (drawn in ``[2**30, 2**31)``), exploration and sampling.
     """
 
     def __init__(self, env_id: str = "gitsr/HighwayOffRamp-v0", env_kwargs: dict[str, Any] | None = None,
                  batch_size: int = 32, buffer_size: int = 1_000_000, warmup_steps: int = 20_000,
                  epsilon_start: float = 0.99, epsilon_end: float = 0.001, epsilon_decay_steps: int = 40_000,
-                 train_every: int = 1, num_envs: int = 1, n_step: int = 1, seed: int = 0) -> None:
+                 train_every: int = 1, num_envs: int = 1, n_step: int = 1, prioritized: bool = False,
+                 alpha: float = 0.6, beta_start: float = 0.4, beta_steps: int = 100_000, seed: int = 0) -> None:
         super().__init__()
         for name, value in (("batch_size", batch_size), ("buffer_size", buffer_size), ("train_every", train_every),
                             ("epsilon_decay_steps", epsilon_decay_steps), ("num_envs", num_envs),
                             ("n_step", n_step)):
             if value < 1:
                 raise ValueError(f"{name} must be at least 1, got {value}")
+        if prioritized and not (alpha >= 0 and 0 <= beta_start <= 1 and beta_steps >= 1):
+            raise ValueError(f"prioritized replay needs alpha >= 0, 0 <= beta_start <= 1 and beta_steps >= 1, got "
+                             f"{alpha}, {beta_start}, {beta_steps}")
         if buffer_size < batch_size:
             raise ValueError(f"buffer_size ({buffer_size}) must hold at least one batch (batch_size={batch_size})")
         if warmup_steps < 0:
@@ -160,6 +170,7 @@ class ReplayDataModule(L.LightningDataModule):
         self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps = epsilon_start, epsilon_end, epsilon_decay_steps
         self.train_every, self.seed, self.num_envs, self.n_step = train_every, seed, num_envs, n_step
         self.windows: list[NStepWindow] = []  # per env, with n_step > 1
+        self.prioritized, self.alpha, self.beta_start, self.beta_steps = prioritized, alpha, beta_start, beta_steps
         self.env: Any = None  # the gymnasium env, built by make_env()
         self.workers: Any = None  # EnvWorkers, with num_envs > 1
         self.worker_obs: list[dict] = []
@@ -224,11 +235,28 @@ class ReplayDataModule(L.LightningDataModule):
             self.workers = EnvWorkers(self.env_id, self.env_kwargs, self.num_envs)
         if self.buffer is None:
             keys = self.module.obs_keys
-            self.buffer = ReplayBuffer(self.buffer_size, self.env.observation_space, keys,
-                                       n_agents=self.env.action_space.shape[0], seed=self.seed,
-                                       store_discount=self.n_step > 1)
+            args = dict(capacity=self.buffer_size, observation_space=self.env.observation_space, keys=keys,
+                        n_agents=self.env.action_space.shape[0], seed=self.seed, store_discount=self.n_step > 1)
+            self.buffer = (PrioritizedReplayBuffer(**args, alpha=self.alpha) if self.prioritized
+                           else ReplayBuffer(**args))
         if not self.windows:
             self.windows = [NStepWindow(self.n_step, self.module.gamma) for _ in range(self.num_envs)]
+
+    @property
+    def beta(self) -> float:
+        """Prioritized replay's importance-sampling exponent: ``beta_start`` to 1 over ``beta_steps`` env steps."""
+        frac = min(self.env_steps / self.beta_steps, 1.0)
+        return self.beta_start + frac * (1.0 - self.beta_start)
+
+    def sample(self) -> dict:
+        """A training batch (with prioritized replay: at the current ``beta``)."""
+        if self.prioritized:
+            self.buffer.beta = self.beta
+        return self.buffer.sample(self.batch_size)
+
+    def update_priorities(self, indices, td_errors) -> None:
+        """Prioritized replay: the sampled transitions' new priorities, from their TD errors."""
+        self.buffer.update_priorities(np.asarray(indices.cpu()), np.asarray(td_errors.detach().cpu()))
 
     def new_episode(self, i: int) -> None:
         """Env ``i`` starts an episode: its n-step window starts empty."""

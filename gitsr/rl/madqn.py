@@ -134,6 +134,10 @@ class MADQN(L.LightningModule):
             target = batch["reward"].to(q.dtype).unsqueeze(-1) + discount * value * alive
         mask = obs["agent_mask"].to(q.dtype)
         loss = F.huber_loss(q, target, reduction="none", delta=self.huber_delta)
+        if "weights" in batch:  # prioritized replay: importance-sampling weights per transition
+            loss = loss * batch["weights"].to(q.dtype).unsqueeze(-1)
+            with torch.no_grad():  # the new priorities: mean |TD error| over the transition's present CAVs
+                self.last_td_errors = ((q - target).abs() * mask).sum(-1) / mask.sum(-1).clamp(min=1.0)
         return (loss * mask).sum() / mask.sum().clamp(min=1.0)
 
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
@@ -150,6 +154,8 @@ class MADQN(L.LightningModule):
         return loss
 
     def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
+        if "indices" in batch:
+            self.trainer.datamodule.update_priorities(batch["indices"], self.last_td_errors)  # type: ignore[attr-defined]
         if self.tau is not None:
             self.soft_update(self.tau)
         elif self.global_step % self.target_sync_every == 0:

@@ -75,7 +75,9 @@ class ReplayBuffer:
         """A batch of torch tensors: ``obs`` and ``next_obs`` dicts, ``action``, ``reward``, ``terminated``."""
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay buffer")
-        idx = self.rng.integers(0, self.size, batch_size)
+        return self._gather(self.rng.integers(0, self.size, batch_size))
+
+    def _gather(self, idx: np.ndarray) -> dict:
         batch = {
             "obs": {k: torch.from_numpy(self.obs[k][idx]) for k in self.keys},
             "next_obs": {k: torch.from_numpy(self.next_obs[k][idx]) for k in self.keys},

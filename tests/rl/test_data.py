@@ -90,3 +90,22 @@ def test_n_step_transitions_are_stored_with_their_discounts(tmp_path, monkeypatc
     assert discounts <= {round(gamma, 6), round(gamma**2, 6), round(gamma**3, 6)}
     assert round(gamma**3, 6) in discounts  # full windows
     assert cli.trainer.global_step > 0 and "discount" in buf.sample(4)
+
+
+def test_prioritized_replay_trains_and_moves_priorities(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from gitsr.cli import lightning_cli
+    from gitsr.rl.prioritized import PrioritizedReplayBuffer
+
+    monkeypatch.chdir(Path(__file__).parents[2])
+    cli = lightning_cli(["--config", "quick", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
+                         "--trainer.max_epochs=2", "--trainer.enable_progress_bar=false",
+                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
+                         "--data.prioritized=true", "--data.beta_steps=100"], run=False)
+    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    dm = cli.datamodule
+    assert isinstance(dm.buffer, PrioritizedReplayBuffer) and cli.trainer.global_step > 0
+    priorities = dm.buffer.tree.get(np.arange(len(dm.buffer)))
+    assert len(set(np.round(priorities, 6))) > 10  # updated from TD errors, not all the initial maximum
+    assert dm.beta == 1.0 and dm.buffer.beta <= 1.0  # annealed over beta_steps
