@@ -56,9 +56,10 @@ def main() -> None:
         prioritized.tree.update(np.arange(capacity), rng.random(capacity) + 0.1)
         idx = rng.integers(0, capacity, 32)
         errors = rng.random(32)
-        rows.append({"capacity": capacity, "uniform_sample_ms": 1e3 * timed(lambda: uniform.sample(32)),
-                     "prioritized_sample_ms": 1e3 * timed(lambda: prioritized.sample(32)),
-                     "prioritized_update_ms": 1e3 * timed(lambda: prioritized.update_priorities(idx, errors))})
+        rows.append({"capacity": capacity, "uniform_sample_ms": 1e3 * timed(lambda u=uniform: u.sample(32)),
+                     "prioritized_sample_ms": 1e3 * timed(lambda p=prioritized: p.sample(32)),
+                     "prioritized_update_ms": 1e3 * timed(lambda p=prioritized, i=idx, e=errors:
+                                                          p.update_priorities(i, e))})
         rows[-1]["sample_ratio"] = rows[-1]["prioritized_sample_ms"] / rows[-1]["uniform_sample_ms"]
     print(json.dumps(rows, indent=2))
     print("\n| capacity | uniform sample | prioritized sample | ratio | priority update |\n|---|---|---|---|---|")
