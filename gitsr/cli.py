@@ -163,7 +163,13 @@ def _experiment(args: argparse.Namespace) -> None:
 def _report(args: argparse.Namespace) -> None:
     from gitsr.experiments.report import write_report
 
-    result = write_report(args.folder, args.output, window=args.window)
+    pairs = []
+    for spec in args.compare or []:
+        a, sep, b = spec.partition(":")
+        if not sep or not a or not b:
+            raise ValueError(f"--compare takes METHOD:OTHER, got {spec!r}")
+        pairs.append((a, b))
+    result = write_report(args.folder, args.output, window=args.window, comparisons=pairs or None)
     print(result.pop("table"))
     print(json.dumps(result, indent=2))
 
@@ -246,6 +252,8 @@ def main(argv: list[str] | None = None) -> None:
     rp.add_argument("folder", help="the experiment folder (runs/experiments/<name>)")
     rp.add_argument("--output", help="where to write (default <folder>/report)")
     rp.add_argument("--window", type=int, default=25, help="moving-average window of the curves, in episodes")
+    rp.add_argument("--compare", action="append", metavar="METHOD:OTHER",
+                    help="a pair to test (Welch, probability of improvement); repeatable; default: the paper's pairs")
     rp.set_defaults(func=_report)
     args = parser.parse_args(argv)
     try:

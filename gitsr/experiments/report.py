@@ -19,10 +19,15 @@ LABELS = {"success_rate": "success rate", "collisions": "collisions / episode", 
 # agent-centric recipe -> its scene-centric twin (Fig. 8)
 ABLATION_PAIRS = {"gitsr": "gitsr_scenecentric", "madqn_scene": "madqn_scene_scenecentric",
                   "madqn_transformer": "madqn_transformer_scenecentric"}
+# the comparisons the paper makes: (method, against)
+PAPER_COMPARISONS = [("gitsr", "madqn"), ("gitsr", "madqn_transformer"), ("madqn_transformer", "madqn"),
+                     *ABLATION_PAIRS.items()]
+COMPARED = ("success_rate", "collisions", "return")
 
 
 def load_trials(folder: Path) -> dict[str, list[dict]]:
-    """method -> per seed ``{"seed", "eval": metrics means, "curve": {metric: per-episode array}}``."""
+    """method -> per seed ``{"seed", "eval": metrics means, "curve": {metric: per training episode},
+    "episodes": {metric: per evaluation episode}}``."""
     methods: dict[str, list[dict]] = {}
     for done in sorted((folder / "trials").glob("*/done.json")):
         trial = done.parent
@@ -31,8 +36,10 @@ def load_trials(folder: Path) -> dict[str, list[dict]]:
         rows = [r for r in csv.DictReader(open(trial / "csv" / "version_0" / "metrics.csv"))
                 if r.get("episode/return")]
         curve = {m: np.array([float(r[f"episode/{m}"]) for r in rows]) for m in METRICS}
+        episodes = {m: [float(e[m]) for e in ev.get("per_episode", [])] for m in METRICS}
         methods.setdefault(Path(info["recipe"]).stem, []).append(
-            {"seed": info["seed"], "eval": {m: ev["metrics"][m]["mean"] for m in METRICS}, "curve": curve})
+            {"seed": info["seed"], "eval": {m: ev["metrics"][m]["mean"] for m in METRICS}, "curve": curve,
+             "episodes": episodes})
     return methods
 
 
@@ -137,12 +144,54 @@ def grid_figure(path: Path, seed: int = 0, step: int = 24) -> None:
     plt.close(fig)
 
 
+def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
+    """Per method: the mean over seeds with its 95% bootstrap CI, and the IQM over every seed x episode
+    result; per compared pair: Welch's p over the seeds' means and the probability of improvement over
+    seed x episode results, ``*`` where p < 0.05."""
+    from gitsr.experiments.stats import bootstrap_ci, iqm, probability_of_improvement, welch
+
+    lines = ["| method | metric | mean over seeds [95% bootstrap CI] | IQM over seed x episode |", "|---|---|---|---|"]
+    for method, seeds in sorted(methods.items()):
+        for m in COMPARED:
+            means = [s["eval"][m] for s in seeds]
+            low, high = bootstrap_ci(means)
+            flat = [v for s in seeds for v in s["episodes"][m]]
+            lines.append(f"| {method} | {LABELS[m]} | {np.mean(means):.3f} [{low:.3f}, {high:.3f}] | "
+                         f"{iqm(flat):.3f} |" if flat else f"| {method} | {LABELS[m]} | {np.mean(means):.3f} "
+                         f"[{low:.3f}, {high:.3f}] | - |")
+    pairs = [(a, b) for a, b in (comparisons or PAPER_COMPARISONS) if a in methods and b in methods]
+    if pairs:
+        lines += ["", "| comparison | metric | Welch p (seeds) | P(first better) | significant at 0.05 |",
+                  "|---|---|---|---|---|"]
+        for a, b in pairs:
+            for m in COMPARED:
+                ma, mb = [s["eval"][m] for s in methods[a]], [s["eval"][m] for s in methods[b]]
+                fa = [v for s in methods[a] for v in s["episodes"][m]] or ma
+                fb = [v for s in methods[b] for v in s["episodes"][m]] or mb
+                better = probability_of_improvement(fb, fa) if m == "collisions" else probability_of_improvement(fa, fb)
+                if len(ma) >= 2 and len(mb) >= 2:
+                    p = welch(ma, mb)[1]
+                    mark, p_text = ("*" if p < 0.05 else ""), f"{p:.3f}"
+                else:
+                    mark, p_text = "", "n/a (one seed)"
+                lines.append(f"| {a} vs {b} | {LABELS[m]} | {p_text} | {better:.2f} | {mark} |")
+    note = ("\nP(first better): the probability that a seed x episode result of the first method is better than "
+            "one of the second (fewer collisions is better), ties counted half. Welch's test compares the seeds' "
+            "means; with few seeds read the CIs too.\n")
+    return "\n".join(lines) + "\n" + note
+
+
 def _fmt(values: list[float]) -> str:
     return f"{np.mean(values):.3f} ± {np.std(values):.3f}"
 
 
-def write_report(folder: str | Path, out: str | Path | None = None, window: int = 25) -> dict:
-    """Write ``results.md``, ``results.csv`` and the figures into ``out`` (default ``<folder>/report``)."""
+def write_report(folder: str | Path, out: str | Path | None = None, window: int = 25,
+                 comparisons: list[tuple[str, str]] | None = None) -> dict:
+    """Write ``results.md``, ``results.csv`` and the figures into ``out`` (default ``<folder>/report``).
+
+    ``results.md`` also holds the statistics: per method a 95% bootstrap CI and the IQM, and for
+    each of ``comparisons`` (default: the paper's pairs that are present) Welch's test and the
+    probability of improvement."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,7 +218,8 @@ def write_report(folder: str | Path, out: str | Path | None = None, window: int 
     note = (f"\nMethods: mean ± std over seeds of each trained policy's greedy evaluation "
             f"({exp.get('eval_episodes', '?')} episodes from seed {exp.get('eval_seed', '?')}, held out from training). "
             "References: mean ± std over the same episodes.\n")
-    (out / "results.md").write_text("\n".join(md) + "\n" + note)
+    stats_md = _statistics_tables(methods, comparisons)
+    (out / "results.md").write_text("\n".join(md) + "\n" + note + "\n" + stats_md)
     figures = ["fig6_training.png", "fig7_speed.png", "fig3_grid.png"]
     _curves_figure(methods, ("return", "success_rate", "collisions"), out / "fig6_training.png", window,
                    "training curves")
