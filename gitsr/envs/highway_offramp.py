@@ -106,6 +106,11 @@ class HighwayOffRampEnv(SumoTask):
         cav_control: ``"agent"`` (default), or ``"sumo"``: SUMO drives the CAVs along
             their exit routes with its own models and actions are ignored (the
             SUMO-native reference policy).
+        cav_safety: ``"off"`` (default, the paper's setting: the agent alone keeps CAVs apart) or
+            ``"sumo"``: the agent's speed and lane-change commands are executed only as far as
+            SUMO's own safety rules allow (speed mode 31, lane-change mode 512; see
+            :data:`gitsr.envs.task.CAV_SAFETY_MODES`). A collision-free task is a different task:
+            report which setting a figure belongs to.
         network_cache: folder for built road networks (default
             ``$XDG_CACHE_HOME/gitsr/networks`` or ``~/.cache/gitsr/networks``; where that
             cannot be written, a folder in the temporary directory, with a warning).
@@ -141,6 +146,7 @@ class HighwayOffRampEnv(SumoTask):
         w_intention: float = 15.0,
         max_episode_steps: int = 200,
         cav_control: str = "agent",
+        cav_safety: str = "off",
         network_cache: str | os.PathLike | None = None,
         sumo_args: Sequence[str] = (),
         render_mode: str | None = None,
@@ -148,7 +154,8 @@ class HighwayOffRampEnv(SumoTask):
         super().__init__()
         require_int("n_lanes", n_lanes)
         self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
-                          accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells)
+                          accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
+                          cav_safety)
         exits = tuple(float(x) for x in exits)
         if not exits:
             raise ValueError("exits must give at least one off-ramp position, got none")

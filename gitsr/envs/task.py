@@ -23,7 +23,7 @@ from gitsr.envs.actions import LANE_CHANGE, N_ACTIONS, split
 from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
 from gitsr.envs.sumo import Departure, SumoSession
 
-__all__ = ["SumoTask", "CavStatus", "OWNED_SUMO_OPTIONS", "require_int"]
+__all__ = ["SumoTask", "CavStatus", "CAV_SAFETY_MODES", "OWNED_SUMO_OPTIONS", "require_int"]
 
 # SUMO options the env sets itself (with their short forms): the metrics, the collision rules and the
 # scenario depend on them, so ``sumo_args`` may not change them
@@ -32,6 +32,15 @@ OWNED_SUMO_OPTIONS = frozenset({
     "--step-length", "--seed", "--random", "--begin", "-b", "--end", "-e",
     "--collision.action", "--collision.mingap-factor", "--collision.check-junctions", "--time-to-teleport",
 })
+
+
+#: ``cav_safety`` -> (SUMO speed mode, lane-change mode) of agent-driven CAVs. "off": the agent's commands
+#: are executed as given (speed mode 0: no safe-speed, acceleration or right-of-way checks; lane-change
+#: mode 0: no lane change of SUMO's own and requested changes made regardless of others). "sumo": the
+#: commands are executed only as far as SUMO's safety rules allow (speed mode 31: safe speed, bounded
+#: acceleration and deceleration, right of way; lane-change mode 512: SUMO still makes no lane change of its
+#: own, and a requested change waits until it respects the other drivers' speed and braking gaps).
+CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512)}
 
 
 class CavStatus(IntEnum):
@@ -75,7 +84,8 @@ class SumoTask(gym.Env):
 
     # ------------------------------------------------------------------ set-up
     def _common_args(self, n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
-                     accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells) -> None:
+                     accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
+                     cav_safety: str = "off") -> None:
         for name, value in (("n_cavs", n_cavs), ("n_hdvs", n_hdvs), ("grid_cells", grid_cells),
                             ("max_episode_steps", max_episode_steps)):
             require_int(name, value)
@@ -85,6 +95,8 @@ class SumoTask(gym.Env):
             raise ValueError(f"n_hdvs must be non-negative, got {n_hdvs}")
         if cav_control not in ("agent", "sumo"):
             raise ValueError(f"cav_control must be 'agent' or 'sumo', got {cav_control!r}")
+        if cav_safety not in CAV_SAFETY_MODES:
+            raise ValueError(f"cav_safety must be one of {sorted(CAV_SAFETY_MODES)}, got {cav_safety!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not supported; supported: {self.metadata['render_modes']}")
         for name, value in (("step_length", step_length), ("v_max", v_max), ("accel", accel), ("decel", decel),
@@ -106,7 +118,7 @@ class SumoTask(gym.Env):
         self.depart_window = float(depart_window)
         self.accel, self.decel = float(accel), float(decel)
         self.max_episode_steps = int(max_episode_steps)
-        self.cav_control = cav_control
+        self.cav_control, self.cav_safety = cav_control, cav_safety
         self.sumo_args = tuple(str(a) for a in sumo_args)
         self.render_mode = render_mode
         self._closed = False
@@ -424,8 +436,9 @@ class SumoTask(gym.Env):
             if k < C:
                 status[k] = CavStatus.DRIVING
                 if self.cav_control == "agent":
-                    libsumo.vehicle.setLaneChangeMode(vid, 0)
-                    libsumo.vehicle.setSpeedMode(vid, 0)
+                    speed_mode, lane_change_mode = CAV_SAFETY_MODES[self.cav_safety]
+                    libsumo.vehicle.setLaneChangeMode(vid, lane_change_mode)
+                    libsumo.vehicle.setSpeedMode(vid, speed_mode)
 
         lane_ids = self._lane_id
         slots, xs, ys, vs, lanes = [], [], [], [], []

@@ -339,3 +339,14 @@ def test_a_departure_next_to_a_junction_starts_where_asked(make_env, x):
     env = make_env()
     obs, _ = env.reset(options={"departures": [Departure("cav", 3, lane=1, x=x)]})
     assert obs["features"][3, 0] * 400 == pytest.approx(x, abs=1e-3)  # inserted in the first step, not moved yet
+
+
+def test_with_sumo_safety_the_same_steering_does_not_collide(make_env):
+    env = make_env(n_cavs=2, n_hdvs=0, cav_exits=(1, 2), cav_safety="sumo")
+    deps = [Departure("cav", 0, lane=0, x=50.0), Departure("cav", 1, lane=1, x=50.0)]
+    trace, _, _ = run_episode(env, lambda o, t: [LEFT, KEEP] if t < 3 else [KEEP, KEEP], seed=0,
+                              options={"departures": deps})
+    assert sum(info["collisions"] for *_, info in trace[1:]) == 0  # the change into CAV 1 is not made
+    assert trace[1][0]["features"][0, 2] == 1  # CAV 0 still in lane 0 (lane feature 1) after the request
+    with pytest.raises(ValueError, match="cav_safety"):
+        make_env(cav_safety="on")

@@ -155,3 +155,9 @@ def test_render_draws_the_ramp(make_merge_env):
     env.reset(seed=0)
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 5
+
+
+def test_with_sumo_safety_a_ramp_cav_that_never_merges_still_ends(make_merge_env):
+    env = make_merge_env(n_hdvs=0, cav_safety="sumo")
+    trace, terminated = hand_made(env, lambda t, obs: KEEP)
+    assert terminated and trace[-1][2]["cav_status"][0] == CavStatus.LEFT_END
