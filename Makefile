@@ -30,6 +30,7 @@ quick: $(STAMP)
 evaluate: $(STAMP)
 	$(BIN)/gitsr evaluate --policy random --episodes 20 --seed 0 --output runs/eval-random.json
 	$(BIN)/gitsr evaluate --policy sumo --episodes 20 --seed 0 --output runs/eval-sumo.json
+	$(BIN)/gitsr evaluate --policy keep --episodes 20 --seed 0 --output runs/eval-keep.json
 
 # lint, type-check, then the tests (CI runs this)
 test: $(STAMP)

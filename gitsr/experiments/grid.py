@@ -67,7 +67,7 @@ class ExperimentConfig:
     overrides: dict[str, Any] = field(default_factory=dict)
     eval_episodes: int = 20
     eval_seed: int = 0
-    references: list[str] = field(default_factory=lambda: ["random", "sumo"])
+    references: list[str] = field(default_factory=lambda: ["random", "sumo", "keep"])
     root: str = "runs/experiments"
     address: str | None = None
     cpus_per_trial: int = 1

@@ -57,7 +57,7 @@ def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
     statuses = json.loads("\n".join(lines[start:]))["trials"]
     assert statuses["madqn-seed0"]["status"] == statuses["gitsr-seed0"]["status"] == "finished"
     assert statuses["broken-seed0"]["status"] == "failed" and "in_dim: 150" in statuses["broken-seed0"]["error"]
-    assert statuses["reference/random"]["status"] == statuses["reference/sumo"]["status"] == "finished"
+    assert all(statuses[f"reference/{p}"]["status"] == "finished" for p in ("random", "sumo", "keep"))
     trial = folder / "trials" / "madqn-seed0"
     for name in ("done.json", "eval.json", "checkpoints/last.ckpt", "csv/version_0/metrics.csv", "fit.log"):
         assert (trial / name).is_file(), name
@@ -78,9 +78,9 @@ def test_report_writes_the_table_and_figures(experiment, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     table = (tmp_path / "results.md").read_text()
     assert "| gitsr | 1 |" in table and "| madqn | 1 |" in table
-    assert "random (reference)" in table and "sumo (reference)" in table
+    assert "random (reference)" in table and "sumo (reference)" in table and "keep (reference)" in table
     rows = (tmp_path / "results.csv").read_text().splitlines()
-    assert rows[0].startswith("method,seeds,success rate") and len(rows) == 5
+    assert rows[0].startswith("method,seeds,success rate") and len(rows) == 6  # 2 methods, 3 references
     for fig in ("fig6_training.png", "fig7_speed.png", "fig3_grid.png"):
         assert (tmp_path / fig).stat().st_size > 5000, fig
 
@@ -152,7 +152,7 @@ def test_config_errors_are_named(tmp_path):
 @pytest.mark.parametrize("name", ["smoke", "paper"])
 def test_shipped_experiments_parse(name):
     cfg = ExperimentConfig.from_yaml(Path(__file__).parents[2] / "experiments" / f"{name}.yaml")
-    assert cfg.references == ["random", "sumo"]
+    assert cfg.references == ["random", "sumo", "keep"]
     if name == "paper":
         assert cfg.seeds == [0, 1, 2] and not cfg.overrides and len(cfg.recipes) == 7
 

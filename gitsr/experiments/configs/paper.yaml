@@ -7,6 +7,6 @@ seeds: [0, 1, 2]
 overrides: {}
 eval_episodes: 50
 eval_seed: 0
-references: [random, sumo]
+references: [random, sumo, keep]
 cpus_per_trial: 1
 max_retries: 2

@@ -12,6 +12,6 @@ overrides:
   data.epsilon_decay_steps: 6000
 eval_episodes: 20
 eval_seed: 0
-references: [random, sumo]
+references: [random, sumo, keep]
 cpus_per_trial: 1
 max_retries: 1

@@ -11,6 +11,6 @@ overrides:
   data.epsilon_decay_steps: 300
 eval_episodes: 3
 eval_seed: 0
-references: [random, sumo]
+references: [random, sumo, keep]
 cpus_per_trial: 1
 max_retries: 1
