@@ -10,7 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from gitsr.envs.network import write_vtypes
-from gitsr.envs.observation import SceneGeometry
+from gitsr.envs.observation import SceneGeometry, speed_term
 from gitsr.envs.sumo import Departure, cached_build, netconvert, write_plain_xml
 from gitsr.envs.task import CavStatus, SumoTask, cache_folder, check_lengths, require_int
 
@@ -376,12 +376,9 @@ class HighwayMergeEnv(SumoTask):
         self._status[i] = CavStatus.EXITED  # reached the road's end
 
     def _reward_terms(self, n_collisions: int) -> dict[str, float]:
-        n = self.n_cavs
-        present, v = self._state.present[:n].tolist(), self._state.v[:n].tolist()
-        speeds = [v[i] for i in range(n) if present[i]]
         merges, self._merges = self._merges, 0
-        return {"speed": sum(speeds) / len(speeds) / self.network.v_max if speeds else 0.0,
-                "collision": -float(n_collisions), "merge": float(merges)}
+        return {"speed": speed_term(self._state, self.geometry), "collision": -float(n_collisions),
+                "merge": float(merges)}
 
     def _colour(self, k: int):
         from gitsr.envs.rendering import VEHICLE_COLOURS

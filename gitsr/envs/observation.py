@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 __all__ = ["SceneGeometry", "VehicleState", "ObservationBuilder", "SceneObservation", "build_observation",
-           "reward_terms", "n_features", "feature_names"]
+           "speed_term", "reward_terms", "n_features", "feature_names"]
 
 # A stopped vehicle still shows in a grid (0 would read as an empty cell).
 MIN_OCCUPIED = 0.01
@@ -268,6 +268,15 @@ def build_observation(state: VehicleState, geo: SceneGeometry) -> dict[str, np.n
     return ObservationBuilder(geo)(state)
 
 
+def speed_term(state: VehicleState, geo: SceneGeometry) -> float:
+    """``R_speed``: the mean of ``v / v_max`` over present CAVs (0 if none); every task's speed term."""
+    n = geo.n_cavs
+    # a few CAVs: Python scalars beat a dozen NumPy calls on 4-element arrays
+    present, v = state.present[:n].tolist(), state.v[:n].tolist()
+    speeds = [v[i] for i in range(n) if present[i]]
+    return sum(speeds) / len(speeds) / geo.v_max if speeds else 0.0
+
+
 def reward_terms(
     state: VehicleState,
     geo: SceneGeometry,
@@ -290,11 +299,8 @@ def reward_terms(
     its exit earns none).
     """
     n = geo.n_cavs
-    # four CAVs: Python scalars beat a dozen NumPy calls on 4-element arrays
-    present = state.present[:n].tolist()
-    v, x, lane = state.v[:n].tolist(), state.x[:n].tolist(), state.lane[:n].tolist()
-    speeds = [v[i] for i in range(n) if present[i]]
-    r_speed = sum(speeds) / len(speeds) / geo.v_max if speeds else 0.0
+    present, x, lane = state.present[:n].tolist(), state.x[:n].tolist(), state.lane[:n].tolist()
+    r_speed = speed_term(state, geo)
     r_intention = 0.0
     for i, exit_x in enumerate(exits.tolist()):
         dist = exit_x - x[i]

@@ -127,7 +127,6 @@ class SumoTask(gym.Env):
         """After the subclass has its road: the observation, the spaces, the slots."""
         self.geometry = geometry
         self.observation = SceneObservation(geometry, self.n_vehicles, self.n_cav_types)
-        self._observe = self.observation
         self.observation_space = self.observation.space
         self.action_space = spaces.MultiDiscrete(np.full(self.n_cavs, N_ACTIONS, np.int64))
         self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.step_length}
@@ -257,7 +256,7 @@ class SumoTask(gym.Env):
         else:
             raise RuntimeError("no CAV could enter the road within the departure window + 60 s")
         self._needs_reset = False
-        obs = self._observe(self._state)
+        obs = self.observation(self._state)
         return obs, {"cav_status": self._status.copy(), "time": libsumo.simulation.getTime()}
 
     def draw_scenario(self, seed: int) -> tuple[list[str], list[Departure]]:
@@ -311,7 +310,7 @@ class SumoTask(gym.Env):
         if terminated or truncated:
             self._needs_reset = True
             info["metrics"] = self.episode_metrics()
-        return self._observe(state), float(reward), terminated, truncated, info
+        return self.observation(state), float(reward), terminated, truncated, info
 
     def episode_metrics(self) -> dict[str, float]:
         """The paper's four metrics of the episode so far."""

@@ -176,7 +176,8 @@ def _changes(before: dict | None, now: dict) -> list[str]:
 
 
 def _trial_config(folder: Path, trial: Trial) -> dict:
-    """Per-trial trainer settings: its own W&B offline run, a CSV metrics file, checkpoints."""
+    """Per-trial trainer settings: its own W&B offline run and a CSV metrics file (the checkpoint callback
+    is appended on the command line, see :func:`run_trial`)."""
     return {"trainer": {
         "default_root_dir": str(folder),
         "enable_progress_bar": False,
