@@ -177,8 +177,8 @@ def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes:
         per_episode = run_episodes(env, act, range(seed, seed + episodes))
     finally:
         env.close()
-    return {"policy": name, "env_id": env_id, "episodes": episodes, "seed": seed, "metrics": summarize(per_episode),
-            "per_episode": per_episode}
+    return {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, "episodes": episodes, "seed": seed,
+            "metrics": summarize(per_episode), "per_episode": per_episode}
 
 
 def render_episode(output: str, policy: str | None = None, checkpoint: str | None = None, seed: int = 0,

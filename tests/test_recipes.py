@@ -26,7 +26,8 @@ def test_recipe_instantiates_and_runs(recipe, tmp_path):
     assert cli.trainer.gradient_clip_val == 10.0
     q = cli.model(obs_batch(2))
     assert q.shape == (2, 4, 9) and torch.isfinite(q).all()
-    assert cli.model.gamma == 0.9 and cli.datamodule.batch_size == 32  # Table II
+    if recipe.stem in PAPER:
+        assert cli.model.gamma == 0.9 and cli.datamodule.batch_size == 32  # Table II
 
 
 def test_scene_centric_recipes_read_the_scene_grid():
@@ -62,11 +63,29 @@ SETTINGS = {
 }
 
 
+def _recipe_env_kwargs(recipe: str, env_id: str) -> dict:
+    """The recipe's own env arguments that the task ``env_id`` takes (gitsr_plus: the action mask, and its
+    success term only on the off-ramp task, which has it)."""
+    import inspect
+
+    import gymnasium as gym
+    import yaml
+
+    import gitsr  # noqa: F401
+
+    data = yaml.safe_load((recipes.FOLDER / f"{recipe}.yaml").read_text()).get("data") or {}
+    entry = gym.spec(env_id).entry_point
+    module, name = entry.split(":")
+    params = inspect.signature(getattr(__import__(module, fromlist=[name]), name)).parameters
+    return {k: v for k, v in (data.get("env_kwargs") or {}).items() if k in params}
+
+
 @pytest.mark.parametrize("setting", SETTINGS)
 @pytest.mark.parametrize("recipe", [p.stem for p in RECIPES])
 def test_every_recipe_trains_unchanged_on_other_env_arguments_and_the_merge_task(recipe, setting, tmp_path):
     """The recipe file as shipped, only data.env_id / data.env_kwargs changed: a real short fit on SUMO."""
     env_id, kwargs = SETTINGS[setting]
+    kwargs = {**_recipe_env_kwargs(recipe, env_id), **kwargs}
     cli = lightning_cli(["--config", recipe, "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
                          "--trainer.max_epochs=1", "--trainer.enable_progress_bar=false",
                          "--trainer.enable_model_summary=false", "--trainer.enable_checkpointing=false",
@@ -80,3 +99,95 @@ def test_every_recipe_trains_unchanged_on_other_env_arguments_and_the_merge_task
     stored = {k: torch.from_numpy(v[:2]) for k, v in cli.datamodule.buffer.obs.items()}  # two real observations
     q = cli.model.q_network(stored)
     assert q.shape == (2, n_cavs, 9) and torch.isfinite(q).all()
+
+
+def _transformer(config) -> list[dict]:
+    """The init_args of every SceneTransformer in a printed config."""
+    found = []
+
+    def walk(node):
+        if isinstance(node, dict):
+            if node.get("class_path") == "gitsr.encoders.SceneTransformer":
+                found.append(node["init_args"])
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(config)
+    return found
+
+
+@pytest.mark.parametrize("name", sorted(PAPER))
+def test_print_config_of_paper_recipes_is_table_ii(name, capsys):
+    """What ``gitsr fit --config NAME --print_config`` prints: Table II, and every non-paper component off."""
+    import yaml
+
+    from gitsr.cli import main
+
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "--config", name, "--print_config"])
+    assert done.value.code in (0, None)
+    config = yaml.safe_load(capsys.readouterr().out)
+    trainer, model, data = config["trainer"], config["model"], config["data"]
+    assert trainer["max_epochs"] == 3000  # training episodes
+    assert (data["warmup_steps"], data["batch_size"], data["buffer_size"]) == (20000, 32, 1_000_000)
+    assert model["optimizer"]["class_path"] == "torch.optim.Adam" and model["optimizer"]["init_args"]["lr"] == 1e-4
+    assert model["gamma"] == 0.9
+    assert (data["epsilon_decay_steps"], data["epsilon_start"], data["epsilon_end"]) == (40000, 0.99, 0.001)
+    assert data["env_id"] == "gitsr/HighwayOffRamp-v0" and data["env_kwargs"] == {}  # w1, w2, w3 = 3, 9, 15: below
+    for block in _transformer(config):  # 2 blocks, 4 heads, embedding 128, head dimension 32
+        assert (block["depth"], block["heads"], block["embed_dim"], block["head_dim"]) == (2, 4, 128, 32)
+    assert bool(_transformer(config)) == (name in {"gitsr", "gitsr_scenecentric", "madqn_transformer",
+                                                   "madqn_transformer_scenecentric"})
+    # the components the paper does not use stay off
+    assert model["double_dqn"] is False and model["tau"] is None and model["action_masking"] is False
+    assert model["q_network"]["init_args"].get("head") is None
+    assert (data["n_step"], data["prioritized"], data["num_envs"]) == (1, False, 1)
+
+
+def test_the_env_defaults_are_table_ii_weights():
+    import inspect
+
+    from gitsr.envs import HighwayOffRampEnv
+
+    defaults = {k: p.default for k, p in inspect.signature(HighwayOffRampEnv).parameters.items()}
+    assert (defaults["w_speed"], defaults["w_collision"], defaults["w_intention"]) == (3.0, 9.0, 15.0)
+    assert defaults["cav_safety"] == "off" and defaults["action_mask"] is False
+
+
+def _flatten(node, prefix=""):
+    if isinstance(node, dict):
+        out = {}
+        for k, v in node.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: node}
+
+
+@pytest.mark.parametrize("variant, differs", [
+    ("gitsr_plus_no_masking", {"model.action_masking": (True, False),
+                               "data.env_kwargs.action_mask": (True, None)}),
+    ("gitsr_plus_no_success", {"data.env_kwargs.w_success": (20.0, None)}),
+])
+def test_each_ablation_is_gitsr_plus_minus_one_component(variant, differs):
+    import yaml
+
+    from gitsr.experiments.grid import CONFIGS_DIR
+
+    plus = _flatten(yaml.safe_load((recipes.FOLDER / "gitsr_plus.yaml").read_text()))
+    other = _flatten(yaml.safe_load((CONFIGS_DIR / "plus_ablation" / f"{variant}.yaml").read_text()))
+    keys = (set(plus) | set(other)) - {"trainer.logger.init_args.name"}
+    diff = {k: (plus.get(k), other.get(k)) for k in keys if plus.get(k) != other.get(k)}
+    assert diff == differs
+
+
+def test_gitsr_plus_uses_the_gitsr_encoders():
+    """GITSR+ changes the learner, not the scene representation: its branches are gitsr.yaml's."""
+    import yaml
+
+    def branches(name):
+        return yaml.safe_load((recipes.FOLDER / f"{name}.yaml").read_text())["model"]["q_network"]["init_args"]["branches"]
+
+    assert branches("gitsr_plus") == branches("gitsr")

@@ -201,7 +201,7 @@ class HighwayMergeEnv(SumoTask):
         max_episode_steps: (default ``200``).
         cav_control: ``"agent"`` (default) or ``"sumo"`` (SUMO's models drive the CAVs: the
             SUMO-native reference policy).
-        cav_safety, network_cache, sumo_args, render_mode: as in :class:`~gitsr.envs.HighwayOffRampEnv`.
+        cav_safety, action_mask, network_cache, sumo_args, render_mode: as in :class:`~gitsr.envs.HighwayOffRampEnv`.
     """
 
     def __init__(
@@ -230,6 +230,7 @@ class HighwayMergeEnv(SumoTask):
         max_episode_steps: int = 200,
         cav_control: str = "agent",
         cav_safety: str = "off",
+        action_mask: bool = False,
         network_cache: str | os.PathLike | None = None,
         sumo_args: Sequence[str] = (),
         render_mode: str | None = None,
@@ -243,7 +244,7 @@ class HighwayMergeEnv(SumoTask):
             require_int(name, value)
         self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                           accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                          cav_safety)
+                          cav_safety, action_mask)
         if not 0 <= n_ramp_cavs <= n_cavs:
             raise ValueError(f"n_ramp_cavs must be in 0..n_cavs={n_cavs}, got {n_ramp_cavs}")
         if not 0 <= n_ramp_hdvs <= n_hdvs:

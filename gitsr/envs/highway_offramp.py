@@ -8,7 +8,7 @@ from typing import Sequence
 import numpy as np
 
 from gitsr.envs.network import RoadNetwork, cached_network, write_vtypes
-from gitsr.envs.observation import SceneGeometry, reward_terms
+from gitsr.envs.observation import SceneGeometry, cav_reward_terms, reward_terms
 from gitsr.envs.sumo import Departure
 from gitsr.envs.task import CavStatus, SumoTask, cache_folder, check_lengths, require_int
 
@@ -56,7 +56,18 @@ class HighwayOffRampEnv(SumoTask):
     the sum of ``1 - I / intention_length`` over CAVs in lane 0 within
     ``intention_length`` metres before their own exit (``I`` the distance left). The
     terms are in ``info["reward_speed"]``, ``info["reward_collision"]`` and
-    ``info["reward_intention"]`` every step.
+    ``info["reward_intention"]`` every step (and ``info["reward_success"]``: CAVs that took their
+    ramp in the step, weighted by ``w_success``, default 0). ``info["cav_reward"]`` ``(n_cavs,)``
+    gives each CAV's own reward, the same weighted sum of its own terms: its ``v / v_max`` (0 when
+    absent), minus the collisions it was in, its own intention term and whether it took its ramp
+    in the step (for learners with per-CAV rewards, ``ReplayDataModule(per_cav_reward=True)``; the
+    env's reward stays the paper's shared one).
+
+    *The paper's reward can be gamed:* ``R_intention`` is paid for every step a CAV spends in
+    lane 0 near its exit, and taking the ramp ends it, so crawling there pays more than leaving.
+    With ``cav_safety="sumo"`` the random policy's return (298.6 on seeds 7000-7099) is above
+    SUMO's own driver's (255) at about a third of its success. Never rank policies by return
+    alone: report success, collisions and speed beside it.
 
     **Collisions** are detected by SUMO each step on physical contact only
     (``--collision.mingap-factor 0``), on lanes and in junctions; the vehicles
@@ -102,6 +113,8 @@ class HighwayOffRampEnv(SumoTask):
         w_speed: ``w1`` (default ``3``).
         w_collision: ``w2`` (default ``9``).
         w_intention: ``w3`` (default ``15``).
+        w_success: weight of ``R_success``, the number of CAVs that took their own ramp in the step
+            (default ``0``: not part of the paper's reward, and then not in the sum at all).
         max_episode_steps: truncation limit in steps (default ``200``).
         cav_control: ``"agent"`` (default), or ``"sumo"``: SUMO drives the CAVs along
             their exit routes with its own models and actions are ignored (the
@@ -111,6 +124,11 @@ class HighwayOffRampEnv(SumoTask):
             SUMO's own safety rules allow (speed mode 31, lane-change mode 512; see
             :data:`gitsr.envs.task.CAV_SAFETY_MODES`). A collision-free task is a different task:
             report which setting a figure belongs to.
+        action_mask: add the key ``action_mask`` ``(n_cavs, 9)`` int8 to the observation: 1 where
+            an action is allowed now (lane changes that exist and into gaps that are safe, by the
+            rule and numbers of :mod:`gitsr.envs.masking`; keep lane and decelerate always is).
+            Nothing is enforced: a masked action is still executed as given. Default ``False``
+            (the paper's observation, unchanged).
         network_cache: folder for built road networks (default
             ``$XDG_CACHE_HOME/gitsr/networks`` or ``~/.cache/gitsr/networks``; where that
             cannot be written, a folder in the temporary directory, with a warning).
@@ -144,9 +162,11 @@ class HighwayOffRampEnv(SumoTask):
         w_speed: float = 3.0,
         w_collision: float = 9.0,
         w_intention: float = 15.0,
+        w_success: float = 0.0,
         max_episode_steps: int = 200,
         cav_control: str = "agent",
         cav_safety: str = "off",
+        action_mask: bool = False,
         network_cache: str | os.PathLike | None = None,
         sumo_args: Sequence[str] = (),
         render_mode: str | None = None,
@@ -155,7 +175,7 @@ class HighwayOffRampEnv(SumoTask):
         require_int("n_lanes", n_lanes)
         self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                           accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                          cav_safety)
+                          cav_safety, action_mask)
         exits = tuple(float(x) for x in exits)
         if not exits:
             raise ValueError("exits must give at least one off-ramp position, got none")
@@ -171,7 +191,10 @@ class HighwayOffRampEnv(SumoTask):
         self.cav_exits = cav_exits
         self.intention_length = float(intention_length)
         self.w_speed, self.w_collision, self.w_intention = float(w_speed), float(w_collision), float(w_intention)
+        self.w_success = float(w_success)
         self.reward_weights = {"speed": self.w_speed, "collision": self.w_collision, "intention": self.w_intention}
+        if self.w_success:  # not a term of the paper's reward: only there when asked for
+            self.reward_weights["success"] = self.w_success
 
         self.network: RoadNetwork = cached_network(cache_folder(network_cache), length=float(road_length),
                                                    n_lanes=int(n_lanes), exits=exits, v_max=float(v_max))
@@ -225,6 +248,8 @@ class HighwayOffRampEnv(SumoTask):
 
     def _reset_task(self) -> None:
         self._to_ramp = np.zeros(self.n_cavs, bool)
+        self._n_exited = 0
+        self._was_exited = np.zeros(self.n_cavs, bool)
 
     def _lane_edge(self, lane_id: str) -> int | None:
         return self._lane_edges.get(lane_id)
@@ -255,7 +280,16 @@ class HighwayOffRampEnv(SumoTask):
     def _reward_terms(self, n_collisions: int) -> dict[str, float]:
         r_speed, r_coll, r_int = reward_terms(self._state, self.geometry, self._exit_x, n_collisions,
                                               self.intention_length)
-        return {"speed": r_speed, "collision": r_coll, "intention": r_int}
+        n_exited = int(np.count_nonzero(self._status == CavStatus.EXITED))
+        r_success, self._n_exited = float(n_exited - self._n_exited), n_exited
+        return {"speed": r_speed, "collision": r_coll, "intention": r_int, "success": r_success}
+
+    def _cav_reward_terms(self, collided: np.ndarray) -> dict[str, np.ndarray]:
+        terms = cav_reward_terms(self._state, self.geometry, self._exit_x, collided, self.intention_length)
+        exited = self._status == CavStatus.EXITED
+        terms["success"] = (exited & ~self._was_exited).astype(np.float64)
+        self._was_exited = exited
+        return terms
 
     def _colour(self, k: int):
         from gitsr.envs.rendering import VEHICLE_COLOURS

@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 __all__ = ["SceneGeometry", "VehicleState", "ObservationBuilder", "SceneObservation", "build_observation",
-           "speed_term", "reward_terms", "n_features", "feature_names"]
+           "speed_term", "reward_terms", "cav_reward_terms", "n_features", "feature_names"]
 
 # A stopped vehicle still shows in a grid (0 would read as an empty cell).
 MIN_OCCUPIED = 0.01
@@ -307,3 +307,17 @@ def reward_terms(
         if present[i] and lane[i] == 0 and 0.0 <= dist <= intention_length:
             r_intention += 1.0 - dist / intention_length
     return r_speed, -float(n_collisions), r_intention
+
+
+def cav_reward_terms(state: VehicleState, geo: SceneGeometry, exits: np.ndarray, collided: np.ndarray,
+                     intention_length: float = 50.0) -> dict[str, np.ndarray]:
+    """Each CAV's own share of the paper's terms, ``(n_cavs,)`` each: ``speed`` its ``v / v_max``
+    (0 when absent), ``collision`` minus the collisions it was in (``collided``), ``intention``
+    its own ``1 - I / L_I`` (as in :func:`reward_terms`)."""
+    n = geo.n_cavs
+    present = state.present[:n]
+    dist = exits - state.x[:n]
+    zone = present & (state.lane[:n] == 0) & (dist >= 0.0) & (dist <= intention_length)
+    return {"speed": np.where(present, state.v[:n] / geo.v_max, 0.0),
+            "collision": -collided.astype(np.float64),
+            "intention": np.where(zone, 1.0 - dist / intention_length, 0.0)}

@@ -19,7 +19,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from gitsr.envs.actions import LANE_CHANGE, N_ACTIONS, split
+from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, N_ACTIONS, N_LAT, split
+from gitsr.envs.masking import action_mask
 from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
 from gitsr.envs.sumo import Departure, SumoSession
 
@@ -65,7 +66,8 @@ class SumoTask(gym.Env):
     The common arguments (each task's docstring gives them with its own): ``n_cavs``,
     ``n_hdvs``, ``v_max``, ``step_length``, ``hdv_depart_speed``, ``cav_depart_speed``,
     ``depart_window``, ``accel``, ``decel``, ``perception_range``, ``grid_cells``, ``w_speed``,
-    ``w_collision``, ``max_episode_steps``, ``cav_control``, ``sumo_args``, ``render_mode``.
+    ``w_collision``, ``max_episode_steps``, ``cav_control``, ``cav_safety``, ``action_mask``,
+    ``sumo_args``, ``render_mode``.
 
     A subclass sets, before calling :meth:`_setup`: ``self.network`` (with ``net_file``,
     ``v_max``, ``length``), ``self._vtypes`` (the vehicle-type file), ``self.n_cav_types``,
@@ -85,7 +87,7 @@ class SumoTask(gym.Env):
     # ------------------------------------------------------------------ set-up
     def _common_args(self, n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                      accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                     cav_safety: str = "off") -> None:
+                     cav_safety: str = "off", action_mask: bool = False) -> None:
         for name, value in (("n_cavs", n_cavs), ("n_hdvs", n_hdvs), ("grid_cells", grid_cells),
                             ("max_episode_steps", max_episode_steps)):
             require_int(name, value)
@@ -119,6 +121,9 @@ class SumoTask(gym.Env):
         self.accel, self.decel = float(accel), float(decel)
         self.max_episode_steps = int(max_episode_steps)
         self.cav_control, self.cav_safety = cav_control, cav_safety
+        if not isinstance(action_mask, bool):
+            raise ValueError(f"action_mask must be true or false, got {action_mask!r}")
+        self.masks_actions = action_mask
         self.sumo_args = tuple(str(a) for a in sumo_args)
         self.render_mode = render_mode
         self._closed = False
@@ -128,6 +133,9 @@ class SumoTask(gym.Env):
         self.geometry = geometry
         self.observation = SceneObservation(geometry, self.n_vehicles, self.n_cav_types)
         self.observation_space = self.observation.space
+        if self.masks_actions:  # the observation keeps its keys and values; the mask is one more key
+            self.observation_space = spaces.Dict({**self.observation.space.spaces,
+                                                  "action_mask": spaces.MultiBinary((self.n_cavs, N_ACTIONS))})
         self.action_space = spaces.MultiDiscrete(np.full(self.n_cavs, N_ACTIONS, np.int64))
         self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.step_length}
         self._renderer = self._make_renderer() if self.render_mode == "rgb_array" else None
@@ -197,6 +205,11 @@ class SumoTask(gym.Env):
     def _reward_terms(self, n_collisions: int) -> dict[str, float]:
         raise NotImplementedError
 
+    def _cav_reward_terms(self, collided: np.ndarray) -> dict[str, np.ndarray] | None:
+        """Each CAV's own reward terms ``(n_cavs,)`` by name (``collided``: collisions each CAV was in this
+        step), for ``info["cav_reward"]``; ``None``: the task has no per-CAV rewards."""
+        return None
+
     def _caption(self) -> str:
         raise NotImplementedError
 
@@ -256,8 +269,7 @@ class SumoTask(gym.Env):
         else:
             raise RuntimeError("no CAV could enter the road within the departure window + 60 s")
         self._needs_reset = False
-        obs = self.observation(self._state)
-        return obs, {"cav_status": self._status.copy(), "time": libsumo.simulation.getTime()}
+        return self._observe(), {"cav_status": self._status.copy(), "time": libsumo.simulation.getTime()}
 
     def draw_scenario(self, seed: int) -> tuple[list[str], list[Departure]]:
         """What ``reset(seed=seed)`` loads: SUMO's options (with the ``--seed`` drawn from the episode
@@ -307,10 +319,38 @@ class SumoTask(gym.Env):
         info = {**{f"reward_{name}": value for name, value in terms.items()},
                 "collisions": n_collisions, "cav_status": self._status.copy(),
                 "time": libsumo.simulation.getTime()}
+        cav_terms = self._cav_reward_terms(self._collided)
+        if cav_terms is not None:
+            cav_reward = np.zeros(self.n_cavs)
+            for name, weight in self.reward_weights.items():
+                cav_reward += weight * cav_terms[name]
+            info["cav_reward"] = cav_reward
         if terminated or truncated:
             self._needs_reset = True
             info["metrics"] = self.episode_metrics()
-        return self.observation(state), float(reward), terminated, truncated, info
+        return self._observe(), float(reward), terminated, truncated, info
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        obs = self.observation(self._state)
+        if self.masks_actions:
+            obs["action_mask"] = self.allowed_actions()
+        return obs
+
+    def allowed_actions(self) -> np.ndarray:
+        """``(n_cavs, 9)`` int8: which actions each CAV may take now (:func:`gitsr.envs.masking.action_mask`:
+        lane changes that exist, gaps that are safe; keep lane and decelerate is always allowed)."""
+        can_change = np.zeros((self.n_cavs, N_LAT), bool)
+        can_change[:, LAT_KEEP] = True
+        for i in np.flatnonzero(self._status == CavStatus.DRIVING):
+            edge = self._lane_edge(self._lane_id[i])
+            if edge is None:
+                continue
+            n_lanes, lane = self._n_lanes_at(edge), int(self._state.lane[i])
+            for lat, change in LANE_CHANGE.items():
+                if change:
+                    can_change[i, lat] = 0 <= lane + change < n_lanes
+        return action_mask(self._state, self.n_cavs, can_change, self.step_length, self.accel, self.decel,
+                           self.network.v_max)
 
     def episode_metrics(self) -> dict[str, float]:
         """The paper's four metrics of the episode so far."""
@@ -416,12 +456,14 @@ class SumoTask(gym.Env):
         libsumo = _libsumo()
         status, slot, C = self._status, self._slot, self.n_cavs
         n_collisions = 0
+        self._collided = np.zeros(C, np.int64)
         # collisions first: with --collision.action remove a crashed vehicle is also "arrived"
         for col in libsumo.simulation.getCollisions():
             hit = [slot[v] for v in (col.collider, col.victim) if v in slot and slot[v] < C]
             if hit:
                 n_collisions += 1
                 status[hit] = CavStatus.COLLIDED
+                self._collided[hit] += 1
                 both = [slot[v] for v in (col.collider, col.victim) if v in slot]
                 self._crashes.append((float(self._state.x[both].mean()), float(self._y[both].mean())))
         self._collisions += n_collisions

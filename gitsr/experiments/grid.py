@@ -53,6 +53,9 @@ class ExperimentConfig:
         overrides: LightningCLI arguments for every trial, e.g. ``{"trainer.max_epochs": 300}``.
         eval_episodes: greedy evaluation episodes per trained policy and per reference policy.
         eval_seed: first evaluation seed (held out: training seeds are >= 2**30).
+        eval_env_kwargs: env arguments of every evaluation (trials and references), updating the ones a
+            trial trained with: e.g. ``{w_success: 0.0}`` scores a policy trained with an extra reward
+            term under the paper's reward, as the references are (default none).
         references: reference policies to evaluate (``random``, ``sumo``, ``keep``), on the task
             the overrides give the trials (``data.env_id``, ``data.env_kwargs``).
         root: where experiment folders go (default ``runs/experiments``).
@@ -67,6 +70,7 @@ class ExperimentConfig:
     overrides: dict[str, Any] = field(default_factory=dict)
     eval_episodes: int = 20
     eval_seed: int = 0
+    eval_env_kwargs: dict[str, Any] = field(default_factory=dict)
     references: list[str] = field(default_factory=lambda: ["random", "sumo", "keep"])
     root: str = "runs/experiments"
     address: str | None = None
@@ -139,6 +143,7 @@ def _check_types(path, data: dict) -> None:
         "overrides": (lambda v: isinstance(v, dict), "a mapping of LightningCLI arguments"),
         "eval_episodes": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
         "eval_seed": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
+        "eval_env_kwargs": (lambda v: isinstance(v, dict), "a mapping of env arguments"),
         "references": (lambda v: isinstance(v, list) and all(isinstance(r, str) for r in v), "a list of names"),
         "root": (lambda v: isinstance(v, str) and v, "a folder"),
         "address": (lambda v: v is None or isinstance(v, str), "a Ray address"),
@@ -166,7 +171,9 @@ def trial_fingerprint(cfg: ExperimentConfig, trial: Trial) -> dict:
     recipe = cfg.recipe_path(trial.recipe)
     return {"recipe": str(recipe), "recipe_sha256": hashlib.sha256(recipe.read_bytes()).hexdigest(),
             "seed": trial.seed, "overrides": {str(k): v for k, v in cfg.overrides.items()},
-            "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed}
+            "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
+            # only when set: the fingerprints of trials run before the key existed stay valid
+            **({"eval_env_kwargs": cfg.eval_env_kwargs} if cfg.eval_env_kwargs else {})}
 
 
 def _changes(before: dict | None, now: dict) -> list[str]:
@@ -192,6 +199,8 @@ def _trial_config(folder: Path, trial: Trial) -> dict:
 
 def _evaluate(cfg: ExperimentConfig, who: list[str], out: Path, what: str, env: dict | None = None) -> None:
     """``gitsr evaluate`` of a checkpoint or reference policy on the experiment's held-out seeds."""
+    if cfg.eval_env_kwargs and "--env-kwargs" not in who:
+        who = [*who, "--env-kwargs", json.dumps(cfg.eval_env_kwargs)]
     proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", *who, "--episodes", str(cfg.eval_episodes),
                            "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(out)],
                           capture_output=True, text=True, env=env, cwd=out.parent.parent)  # never a folder holding gitsr/
@@ -236,6 +245,14 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
     return done
 
 
+def reference_env_kwargs(cfg: ExperimentConfig) -> dict:
+    """The env arguments of the reference policies: the trials' (``data.env_kwargs`` of the overrides),
+    updated by ``eval_env_kwargs``."""
+    kwargs = cfg.overrides.get("data.env_kwargs", {})
+    kwargs = yaml.safe_load(kwargs) if isinstance(kwargs, str) else dict(kwargs)
+    return {**kwargs, **cfg.eval_env_kwargs}
+
+
 def run_reference(cfg: ExperimentConfig, policy: str) -> dict:
     out = (cfg.folder / "reference" / f"{policy}.json").resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -243,9 +260,9 @@ def run_reference(cfg: ExperimentConfig, policy: str) -> dict:
     # on the trials' task: the env the overrides give them (the recipes' default otherwise)
     if "data.env_id" in cfg.overrides:
         who += ["--env", str(cfg.overrides["data.env_id"])]
-    if "data.env_kwargs" in cfg.overrides:
-        kwargs = cfg.overrides["data.env_kwargs"]
-        who += ["--env-kwargs", kwargs if isinstance(kwargs, str) else json.dumps(kwargs)]
+    kwargs = reference_env_kwargs(cfg)
+    if kwargs:
+        who += ["--env-kwargs", json.dumps(kwargs)]
     _evaluate(cfg, who, out, f"reference {policy}")
     return {"reference": policy}
 
@@ -282,6 +299,8 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
             refs.append(p)
         elif (ran.get("episodes"), ran.get("seed")) != (cfg.eval_episodes, cfg.eval_seed):
             changed.append(f"reference/{p} (evaluated on {ran.get('episodes')} episodes from seed {ran.get('seed')})")
+        elif {k: v for k, v in (ran.get("env_kwargs") or {}).items() if k != "cav_control"} != reference_env_kwargs(cfg):
+            changed.append(f"reference/{p} (evaluated with env arguments {ran.get('env_kwargs')})")
     if changed:
         raise ValueError(f"{cfg.folder} holds results of another configuration: {', '.join(changed)}. Give the "
                          "experiment a new name, or delete those folders to re-run them")

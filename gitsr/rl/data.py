@@ -52,7 +52,7 @@ class EpisodeStream(IterableDataset):
             epsilon = dm.epsilon
             action = module.act(obs, epsilon, dm.rng)
             next_obs, reward, terminated, truncated, info = env.step(action)
-            dm.store(0, obs, action, reward, next_obs, terminated, truncated)
+            dm.store(0, obs, action, dm.reward_of(reward, info), next_obs, terminated, truncated)
             dm.env_steps += 1
             steps += 1
             obs = next_obs
@@ -83,7 +83,7 @@ class EpisodeStream(IterableDataset):
                         steps[i] = 0
                         continue
                     next_obs, reward, terminated, truncated, info = result
-                    dm.store(i, obs[i], actions[i], reward, next_obs, terminated, truncated)
+                    dm.store(i, obs[i], actions[i], dm.reward_of(reward, info), next_obs, terminated, truncated)
                     dm.env_steps += 1
                     steps[i] += 1
                     updates += dm.env_steps % dm.train_every == 0
@@ -141,6 +141,9 @@ class ReplayDataModule(L.LightningDataModule):
             transition (the mean over its present CAVs), sampling ``p^alpha``, importance weights in the loss.
         alpha: (default ``0.6``). beta_start: the weights' exponent at the start, annealed linearly to 1
             over ``beta_steps`` training env steps (defaults ``0.4``, ``100_000``).
+        per_cav_reward: store each CAV's own reward (the env's ``info["cav_reward"]``) instead of the
+            shared one, so that CAV ``i``'s TD target uses its own reward (default ``False``: the
+            paper's shared reward). The logged return stays the env's shared one.
         seed: seeds the episodes (drawn in ``[2**30, 2**31)``), exploration and sampling.
     """
 
@@ -148,7 +151,8 @@ class ReplayDataModule(L.LightningDataModule):
                  batch_size: int = 32, buffer_size: int = 1_000_000, warmup_steps: int = 20_000,
                  epsilon_start: float = 0.99, epsilon_end: float = 0.001, epsilon_decay_steps: int = 40_000,
                  train_every: int = 1, num_envs: int = 1, n_step: int = 1, prioritized: bool = False,
-                 alpha: float = 0.6, beta_start: float = 0.4, beta_steps: int = 100_000, seed: int = 0) -> None:
+                 alpha: float = 0.6, beta_start: float = 0.4, beta_steps: int = 100_000, per_cav_reward: bool = False,
+                 seed: int = 0) -> None:
         super().__init__()
         for name, value in (("batch_size", batch_size), ("buffer_size", buffer_size), ("train_every", train_every),
                             ("epsilon_decay_steps", epsilon_decay_steps), ("num_envs", num_envs),
@@ -171,6 +175,7 @@ class ReplayDataModule(L.LightningDataModule):
         self.train_every, self.seed, self.num_envs, self.n_step = train_every, seed, num_envs, n_step
         self.windows: list[NStepWindow] = []  # per env, with n_step > 1
         self.prioritized, self.alpha, self.beta_start, self.beta_steps = prioritized, alpha, beta_start, beta_steps
+        self.per_cav_reward = per_cav_reward
         self.env: Any = None  # the gymnasium env, built by make_env()
         self.workers: Any = None  # EnvWorkers, with num_envs > 1
         self.worker_obs: list[dict] = []
@@ -219,6 +224,9 @@ class ReplayDataModule(L.LightningDataModule):
         env = self.make_env()
         space: Any = env.observation_space
         missing = [k for k in module.obs_keys if k not in space.spaces]
+        if "action_mask" in missing and getattr(module, "action_masking", False):
+            raise ValueError(f"model.action_masking needs the env's action masks, which {self.env_id} gives only "
+                             "when built with action_mask=True: set data.env_kwargs.action_mask: true")
         if missing:
             raise ValueError(f"the network reads observation keys {missing} that {self.env_id} does not have "
                              f"(it has {sorted(space.spaces)})")
@@ -236,7 +244,8 @@ class ReplayDataModule(L.LightningDataModule):
         if self.buffer is None:
             keys = self.module.obs_keys
             args = dict(capacity=self.buffer_size, observation_space=self.env.observation_space, keys=keys,
-                        n_agents=self.env.action_space.shape[0], seed=self.seed, store_discount=self.n_step > 1)
+                        n_agents=self.env.action_space.shape[0], seed=self.seed, store_discount=self.n_step > 1,
+                        per_agent_reward=self.per_cav_reward)
             self.buffer = (PrioritizedReplayBuffer(**args, alpha=self.alpha) if self.prioritized
                            else ReplayBuffer(**args))
         if not self.windows:
@@ -258,12 +267,22 @@ class ReplayDataModule(L.LightningDataModule):
         """Prioritized replay: the sampled transitions' new priorities, from their TD errors."""
         self.buffer.update_priorities(np.asarray(indices.cpu()), np.asarray(td_errors.detach().cpu()))
 
+    def reward_of(self, reward: float, info: dict):
+        """What is stored as a transition's reward: the env's shared one, or each CAV's own
+        (``info["cav_reward"]``) with ``per_cav_reward``."""
+        if not self.per_cav_reward:
+            return reward
+        if "cav_reward" not in info:
+            raise ValueError(f"data.per_cav_reward needs each CAV's own reward (info['cav_reward']), which "
+                             f"{self.env_id} does not give")
+        return info["cav_reward"]
+
     def new_episode(self, i: int) -> None:
         """Env ``i`` starts an episode: its n-step window starts empty."""
         if self.windows:
             self.windows[i].clear()
 
-    def store(self, i: int, obs, action, reward: float, next_obs, terminated: bool, truncated: bool) -> None:
+    def store(self, i: int, obs, action, reward, next_obs, terminated: bool, truncated: bool) -> None:
         """A transition of env ``i`` into the buffer: as it is (``n_step=1``), or through its n-step window."""
         if self.n_step == 1:
             self.buffer.add(obs, action, reward, next_obs, terminated)
@@ -285,8 +304,8 @@ class ReplayDataModule(L.LightningDataModule):
             done = False
             while not done and len(buffer) < target:
                 action = self.rng.integers(0, env.action_space.nvec)
-                next_obs, reward, terminated, truncated, _ = env.step(action)
-                self.store(0, obs, action, reward, next_obs, terminated, truncated)
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                self.store(0, obs, action, self.reward_of(reward, info), next_obs, terminated, truncated)
                 obs, done = next_obs, terminated or truncated
                 if report is not None and len(buffer) % 250 == 0:
                     report(len(buffer), target)
@@ -312,9 +331,10 @@ class ReplayDataModule(L.LightningDataModule):
                         obs[i] = workers.reset(i, self.next_episode_seed())[0]
                         self.new_episode(i)
                         continue
-                    next_obs, reward, terminated, truncated, _ = result
+                    next_obs, reward, terminated, truncated, info = result
                     if len(buffer) < target:
-                        self.store(i, obs[i], actions[i], reward, next_obs, terminated, truncated)
+                        self.store(i, obs[i], actions[i], self.reward_of(reward, info), next_obs, terminated,
+                                   truncated)
                         if report is not None and len(buffer) % 250 == 0:
                             report(len(buffer), target)
                     if terminated or truncated:

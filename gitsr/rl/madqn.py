@@ -33,11 +33,12 @@ class MADQN(L.LightningModule):
     r"""MADQN (GITSR paper, "Decision-making with RL"): DQN with one network for all CAVs.
 
     For a transition ``(s, a, r, s', terminated)`` and every CAV ``i`` present in ``s``:
-    ``y_i = r + gamma * (1 - terminated) * alive_i(s') * max_a Q_target(s', a)_i`` (double
+    ``y_i = r_i + gamma * (1 - terminated) * alive_i(s') * max_a Q_target(s', a)_i`` (double
     DQN: the online network picks the action, the target network values it); a CAV gone
     from ``s'`` (exited, collided) bootstraps nothing, and a truncated episode bootstraps
-    as usual. The loss is the Huber loss between ``Q(s, a_i)_i`` and ``y_i``, averaged over
-    the present CAVs. The target network is a copy of the online one, synced every
+    as usual. ``r_i`` is the shared reward ``r`` (the paper's), or CAV ``i``'s own with
+    ``ReplayDataModule(per_cav_reward=True)``. The loss is the Huber loss between
+    ``Q(s, a_i)_i`` and ``y_i``, averaged over the present CAVs. The target network is a copy of the online one, synced every
     ``target_sync_every`` updates. Gradient clipping is the trainer's ``gradient_clip_val``.
 
     Experience comes from :class:`gitsr.rl.ReplayDataModule`, which calls :meth:`act`.
@@ -52,11 +53,15 @@ class MADQN(L.LightningModule):
         tau: soft target updates instead: after every update
             ``target <- tau * online + (1 - tau) * target`` (default ``None``: hard syncs).
         huber_delta: (default ``1.0``).
+        action_masking: act, and take the target's max (and double DQN's argmax), over the allowed
+            actions only: those of the observation's ``action_mask`` (an env built with
+            ``action_mask=True``; see :mod:`gitsr.envs.masking`). Exploration draws uniformly among
+            the allowed actions. Default ``False``.
     """
 
     def __init__(self, q_network: nn.Module, optimizer: OptimizerCallable = torch.optim.Adam, gamma: float = 0.9,
                  double_dqn: bool = False, target_sync_every: int = 500, huber_delta: float = 1.0,
-                 tau: float | None = None) -> None:
+                 tau: float | None = None, action_masking: bool = False) -> None:
         super().__init__()
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
@@ -76,12 +81,15 @@ class MADQN(L.LightningModule):
         self.optimizer_factory = optimizer
         self.gamma, self.double_dqn = gamma, double_dqn
         self.target_sync_every, self.huber_delta, self.tau = target_sync_every, huber_delta, tau
+        self.action_masking = action_masking
         self._loss_sum: Any = 0.0  # training loss since it was last logged (a tensor once added to)
         self._loss_count = 0
 
     @property
     def obs_keys(self) -> tuple[str, ...]:
-        return tuple(self.q_network.obs_keys)
+        """What the replay stores and :meth:`act` reads: the network's keys (and ``action_mask``)."""
+        keys = tuple(self.q_network.obs_keys)
+        return (*keys, "action_mask") if self.action_masking and "action_mask" not in keys else keys
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:
         return self.q_network(obs)
@@ -102,12 +110,19 @@ class MADQN(L.LightningModule):
         shape = obs["agent_mask"].shape
         n_actions = int(self.q_network.n_actions)
         explore = rng.random(shape) < epsilon
-        action = rng.integers(0, n_actions, shape)
+        if self.action_masking:  # uniform among the allowed: the allowed action with the largest draw
+            allowed = obs["action_mask"].astype(bool)
+            action = np.where(allowed, rng.random((*shape, n_actions)), -1.0).argmax(-1)
+        else:
+            action = rng.integers(0, n_actions, shape)
         if not explore.all():
             batch = {k: torch.as_tensor(obs[k]) for k in self.obs_keys}
             if self.device.type != "cpu":
                 batch = to_device(batch, self.device)
-            greedy = self.q_network(batch).argmax(-1).cpu().numpy()
+            q = self.q_network(batch)
+            if self.action_masking:
+                q = q.masked_fill(~batch["action_mask"].bool(), -torch.inf)
+            greedy = q.argmax(-1).cpu().numpy()
             action = np.where(explore, action, greedy)
         return action
 
@@ -123,15 +138,21 @@ class MADQN(L.LightningModule):
         q = self.q_network(obs).gather(-1, batch["action"].unsqueeze(-1)).squeeze(-1)  # (B, C)
         with torch.no_grad():
             q_next = self.target_network(next_obs)
+            allowed = next_obs["action_mask"].bool() if self.action_masking else None
             if self.double_dqn:
-                best = self.q_network(next_obs).argmax(-1, keepdim=True)
-                value = q_next.gather(-1, best).squeeze(-1)
+                q_pick = self.q_network(next_obs)
+                if allowed is not None:
+                    q_pick = q_pick.masked_fill(~allowed, -torch.inf)
+                value = q_next.gather(-1, q_pick.argmax(-1, keepdim=True)).squeeze(-1)
             else:
-                value = q_next.max(-1).values
+                value = (q_next if allowed is None else q_next.masked_fill(~allowed, -torch.inf)).max(-1).values
             alive = next_obs["agent_mask"].bool() & ~batch["terminated"].bool().unsqueeze(-1)
             # n-step batches carry each transition's gamma^m; 1-step ones use gamma
             discount = batch["discount"].to(q.dtype).unsqueeze(-1) if "discount" in batch else self.gamma
-            target = batch["reward"].to(q.dtype).unsqueeze(-1) + discount * value * alive
+            # where, not a product: a masked-out value (-inf) of a gone CAV must give 0, not nan
+            reward = batch["reward"].to(q.dtype)
+            reward = reward.unsqueeze(-1) if reward.dim() == 1 else reward  # shared, or one per CAV (B, C)
+            target = reward + discount * torch.where(alive, value, 0.0)
         mask = obs["agent_mask"].to(q.dtype)
         loss = F.huber_loss(q, target, reduction="none", delta=self.huber_delta)
         if "weights" in batch:  # prioritized replay: importance-sampling weights per transition

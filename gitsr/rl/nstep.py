@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
+import numpy as np
+
 __all__ = ["NStepWindow"]
 
 
@@ -27,14 +29,15 @@ class NStepWindow:
         if n < 1:
             raise ValueError(f"n must be at least 1, got {n}")
         self.n, self.gamma = n, float(gamma)
-        self.window: deque[tuple[Any, Any, float]] = deque()
+        self.window: deque[tuple[Any, Any, Any]] = deque()
 
     def clear(self) -> None:
         """A new episode starts (the previous one's last steps, if any, are dropped)."""
         self.window.clear()
 
-    def push(self, obs, action, reward: float, next_obs, terminated: bool, truncated: bool) -> list[tuple]:
-        self.window.append((obs, action, float(reward)))
+    def push(self, obs, action, reward, next_obs, terminated: bool, truncated: bool) -> list[tuple]:
+        # a scalar (the shared reward) or one reward per CAV
+        self.window.append((obs, action, float(reward) if np.ndim(reward) == 0 else np.asarray(reward, np.float64)))
         if terminated or truncated:
             return [self._emit(next_obs, terminated) for _ in range(len(self.window))]
         if len(self.window) == self.n:

@@ -66,15 +66,16 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     in; :meth:`update_priorities` sets ``p_i = |TD error_i| + eps``.
 
     Args:
-        capacity, observation_space, keys, n_agents, seed, store_discount: as :class:`ReplayBuffer`.
+        capacity, observation_space, keys, n_agents, seed, store_discount, per_agent_reward: as
+            :class:`ReplayBuffer`.
         alpha: how much the priorities count (default ``0.6``; ``0`` is uniform).
         eps: added to every priority, so none is zero (default ``1e-3``).
     """
 
     def __init__(self, capacity: int, observation_space: spaces.Dict, keys: Sequence[str], n_agents: int,
-                 seed: int | None = None, store_discount: bool = False, alpha: float = 0.6,
-                 eps: float = 1e-3) -> None:
-        super().__init__(capacity, observation_space, keys, n_agents, seed, store_discount)
+                 seed: int | None = None, store_discount: bool = False, per_agent_reward: bool = False,
+                 alpha: float = 0.6, eps: float = 1e-3) -> None:
+        super().__init__(capacity, observation_space, keys, n_agents, seed, store_discount, per_agent_reward)
         if alpha < 0 or eps <= 0:
             raise ValueError(f"need alpha >= 0 and eps > 0, got alpha={alpha}, eps={eps}")
         self.alpha, self.eps = float(alpha), float(eps)
@@ -82,7 +83,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self.max_priority = 1.0
         self.beta = 0.4  # set by the datamodule's schedule
 
-    def add(self, obs: dict, action: np.ndarray, reward: float, next_obs: dict, terminated: bool,
+    def add(self, obs: dict, action: np.ndarray, reward, next_obs: dict, terminated: bool,
             discount: float | None = None) -> None:
         i = self.pos
         super().add(obs, action, reward, next_obs, terminated, discount)

@@ -26,10 +26,12 @@ class ReplayBuffer:
         seed: seed of the sampling generator.
         store_discount: also keep each transition's bootstrap discount (``discount``, e.g.
             ``gamma^m`` of an m-step return) and return it in batches (default ``False``).
+        per_agent_reward: rewards are ``(n_agents,)``, one per CAV, instead of one shared scalar
+            (default ``False``).
     """
 
     def __init__(self, capacity: int, observation_space: spaces.Dict, keys: Sequence[str], n_agents: int,
-                 seed: int | None = None, store_discount: bool = False) -> None:
+                 seed: int | None = None, store_discount: bool = False, per_agent_reward: bool = False) -> None:
         if capacity < 1:
             raise ValueError(f"buffer capacity must be positive, got {capacity}")
         unknown = [k for k in keys if k not in observation_space.spaces]
@@ -45,7 +47,7 @@ class ReplayBuffer:
         self.obs = {k: alloc(k) for k in self.keys}
         self.next_obs = {k: alloc(k) for k in self.keys}
         self.action = np.zeros((self.capacity, n_agents), np.int64)
-        self.reward = np.zeros(self.capacity, np.float32)
+        self.reward = np.zeros((self.capacity, n_agents) if per_agent_reward else self.capacity, np.float32)
         self.terminated = np.zeros(self.capacity, bool)
         self.discount = np.zeros(self.capacity, np.float32) if store_discount else None
         self.pos = 0
@@ -55,7 +57,7 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs: dict, action: np.ndarray, reward: float, next_obs: dict, terminated: bool,
+    def add(self, obs: dict, action: np.ndarray, reward, next_obs: dict, terminated: bool,
             discount: float | None = None) -> None:
         i = self.pos
         for k in self.keys:

@@ -350,3 +350,44 @@ def test_with_sumo_safety_the_same_steering_does_not_collide(make_env):
     assert trace[1][0]["features"][0, 2] == 1  # CAV 0 still in lane 0 (lane feature 1) after the request
     with pytest.raises(ValueError, match="cav_safety"):
         make_env(cav_safety="on")
+
+
+def test_the_success_term_counts_each_ramp_taken_once(make_env):
+    env = make_env(n_cavs=2, n_hdvs=0, cav_exits=(1, 2), w_success=10.0)
+    deps = [Departure("cav", 0, lane=0, x=200.0), Departure("cav", 1, lane=0, x=20.0)]
+    trace, terminated, _ = run_episode(env, lambda o, t: [KEEP, KEEP], seed=0, options={"departures": deps})
+    success = [info["reward_success"] for _, _, info in trace[1:]]
+    assert terminated and sorted(success)[-2:] == [1.0, 1.0] and sum(success) == 2.0  # each CAV once
+    for _, reward, info in trace[1:]:
+        want = (3.0 * info["reward_speed"] + 9.0 * info["reward_collision"] + 15.0 * info["reward_intention"]
+                + 10.0 * info["reward_success"])
+        assert reward == pytest.approx(want)
+    paper = make_env(n_cavs=2, n_hdvs=0, cav_exits=(1, 2))
+    assert "success" not in paper.reward_weights  # the paper's reward: three terms
+
+
+def test_each_cavs_own_reward_is_its_share_of_the_terms(make_env):
+    env = make_env(n_cavs=3, n_hdvs=2, cav_exits=(1, 1, 2), w_success=10.0)
+    deps = [Departure("cav", 0, lane=0, x=50.0), Departure("cav", 1, lane=1, x=50.0),
+            Departure("cav", 2, lane=0, x=300.0), Departure("hdv", 0, lane=1, x=150.0),
+            Departure("hdv", 1, lane=2, x=20.0)]
+    exit_x = np.array([250.0, 250.0, 370.0])
+    obs, info = env.reset(seed=0, options={"departures": deps})
+    status = info["cav_status"]
+    seen_collision = seen_success = False
+    for t in range(40):
+        obs, reward, terminated, truncated, info = env.step([LEFT if t == 0 else KEEP, KEEP, KEEP])
+        f, present = obs["features"][:3], obs["agent_mask"].astype(bool)
+        x, v, lane = f[:, 0] * 400.0, f[:, 1] * 25.0, f[:, 2] - 1
+        dist = exit_x - x
+        intention = np.where(present & (lane == 0) & (dist >= 0) & (dist <= 50), 1 - dist / 50, 0.0)
+        collided = (info["cav_status"] == CavStatus.COLLIDED) & (status != CavStatus.COLLIDED)
+        succeeded = (info["cav_status"] == CavStatus.EXITED) & (status != CavStatus.EXITED)
+        want = 3.0 * np.where(present, v / 25.0, 0.0) - 9.0 * collided + 15.0 * intention + 10.0 * succeeded
+        np.testing.assert_allclose(info["cav_reward"], want, rtol=1e-4, atol=1e-4)
+        seen_collision |= collided.any()
+        seen_success |= succeeded.any()
+        status = info["cav_status"]
+        if terminated or truncated:
+            break
+    assert seen_collision and seen_success  # CAV 0 changes into CAV 1; CAV 2 takes its ramp

@@ -109,6 +109,11 @@ def test_changed_settings_are_refused_not_skipped(experiment):
     data["eval_episodes"] = 4  # the references too were evaluated on other episodes
     proc = gitsr("experiment", "--config", str(write(cfg.with_name("changed2.yaml"), data)))
     assert proc.returncode == 2 and "reference/random" in proc.stderr
+    data = yaml.safe_load(cfg.read_text())
+    data["eval_env_kwargs"] = {"w_speed": 1.0}  # scored under another reward: trials and references
+    proc = gitsr("experiment", "--config", str(write(cfg.with_name("changed3.yaml"), data)))
+    assert proc.returncode == 2 and "eval_env_kwargs" in proc.stderr
+    assert "reference/random (evaluated with env arguments {})" in proc.stderr
 
 
 def test_two_recipes_with_one_name_are_refused(tmp_path):

@@ -109,3 +109,64 @@ def test_prioritized_replay_trains_and_moves_priorities(tmp_path, monkeypatch):
     priorities = dm.buffer.tree.get(np.arange(len(dm.buffer)))
     assert len(set(np.round(priorities, 6))) > 10  # updated from TD errors, not all the initial maximum
     assert dm.beta == 1.0 and dm.buffer.beta <= 1.0  # annealed over beta_steps
+
+
+def test_masked_training_stores_the_masks_and_acts_within_them(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from gitsr.cli import lightning_cli
+    from gitsr.envs.actions import LAT_KEEP, LON_DECELERATE, compose
+
+    monkeypatch.chdir(Path(__file__).parents[2])
+    cli = lightning_cli(["--config", "gitsr_plus", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
+                         "--trainer.max_epochs=2", "--trainer.enable_progress_bar=false",
+                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
+                         "--data.epsilon_decay_steps=20"], run=False)
+    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    buf = cli.datamodule.buffer
+    n = len(buf)
+    masks, actions = buf.obs["action_mask"][:n], buf.action[:n]
+    assert masks[:, :, compose(LAT_KEEP, LON_DECELERATE)].all() and (masks == 0).any()  # some actions were masked
+    present = buf.obs["agent_mask"][:n].astype(bool)
+    warm = np.arange(n) < 60  # warm-up steps are random over all 9 actions; trained ones over the allowed
+    taken = np.take_along_axis(masks, actions[..., None], -1)[..., 0].astype(bool)
+    assert taken[~warm][present[~warm]].all()
+    assert not taken[warm][present[warm]].all()
+
+
+def test_masking_without_the_env_masks_is_refused(tmp_path):
+    from gitsr.cli import lightning_cli
+
+    cli = lightning_cli(["--config", "gitsr_plus", "--trainer.logger=false", "--data.env_kwargs={}",
+                         f"--trainer.default_root_dir={tmp_path}"], run=False)
+    try:
+        with pytest.raises(ValueError, match="set data.env_kwargs.action_mask: true"):
+            cli.datamodule.check_model(cli.model)
+    finally:
+        cli.datamodule.teardown("fit")
+
+
+def test_per_cav_rewards_are_stored_per_cav(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from gitsr.cli import lightning_cli
+
+    monkeypatch.chdir(Path(__file__).parents[2])
+    cli = lightning_cli(["--config", "quick", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
+                         "--trainer.max_epochs=1", "--trainer.enable_progress_bar=false",
+                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
+                         "--data.per_cav_reward=true"], run=False)
+    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    buf = cli.datamodule.buffer
+    rewards = buf.reward[: len(buf)]
+    assert rewards.shape == (len(buf), 4) and cli.trainer.global_step > 0
+    assert (rewards.max(1) - rewards.min(1) > 0.1).any()  # CAVs got different rewards
+    assert buf.sample(3)["reward"].shape == (3, 4)
+
+
+def test_per_cav_rewards_on_a_task_without_them_are_refused(tmp_path):
+    dm = ReplayDataModule(env_id="gitsr/HighwayMerge-v0", per_cav_reward=True,
+                          env_kwargs={"network_cache": str(tmp_path)})
+    with pytest.raises(ValueError, match="per_cav_reward needs each CAV's own reward"):
+        dm.reward_of(1.0, {})
+    assert ReplayDataModule().reward_of(1.0, {}) == 1.0

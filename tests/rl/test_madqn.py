@@ -134,3 +134,71 @@ def test_soft_target_update_is_the_weighted_average():
         torch.testing.assert_close(v, 0.25 * online[k] + 0.75 * before[k])
     with pytest.raises(ValueError, match="tau"):
         module(tau=1.5)
+
+
+def masked_batch(seed=0):
+    b = batch(seed)
+    rng = np.random.default_rng(seed)
+    for key in ("obs", "next_obs"):
+        allowed = torch.from_numpy((rng.random((3, 4, 9)) < 0.4).astype(np.int8))
+        allowed[..., 8] = 1  # at least one allowed action per CAV, as the env guarantees
+        b[key]["action_mask"] = allowed
+    return b
+
+
+@pytest.mark.parametrize("double", [False, True])
+def test_masked_targets_take_the_max_over_allowed_actions(double):
+    m = module(gamma=0.9, double_dqn=double, action_masking=True)
+    with torch.no_grad():
+        for p in m.target_network.parameters():
+            p.mul_(0.5)
+    b = masked_batch()
+    allowed = b["next_obs"]["action_mask"].bool()
+    q = m.q_network(b["obs"]).gather(-1, b["action"][..., None])[..., 0]
+    q_next = m.target_network(b["next_obs"])
+    v = torch.zeros(3, 4)
+    for t in range(3):  # by hand: the best allowed action of each CAV
+        for c in range(4):
+            ok = torch.nonzero(allowed[t, c])[:, 0]
+            if double:
+                best = ok[m.q_network(b["next_obs"])[t, c, ok].argmax()]
+                v[t, c] = q_next[t, c, best]
+            else:
+                v[t, c] = q_next[t, c, ok].max()
+    alive = b["next_obs"]["agent_mask"].bool() & ~b["terminated"][:, None]
+    y = b["reward"][:, None] + 0.9 * v * alive
+    mask = b["obs"]["agent_mask"].bool()
+    torch.testing.assert_close(m.td_loss(b), F.huber_loss(q[mask], y[mask].detach()))
+    unmasked = module(gamma=0.9, double_dqn=double)
+    unmasked.load_state_dict(m.state_dict())
+    assert abs((unmasked.td_loss(b) - m.td_loss(b)).item()) > 1e-3  # the mask changed the targets
+
+
+def test_masked_act_picks_only_allowed_actions():
+    m = module(action_masking=True)
+    assert m.obs_keys[-1] == "action_mask"
+    b = masked_batch(seed=1)
+    obs = {k: v[0].numpy() for k, v in b["obs"].items()}
+    allowed = obs["action_mask"].astype(bool)
+    q = m.q_network({k: torch.as_tensor(v)[None] for k, v in obs.items()})[0].detach().numpy()
+    want = np.where(allowed, q, -np.inf).argmax(-1)
+    rng = np.random.default_rng(0)
+    assert (m.act(obs, 0.0, rng) == want).all()
+    assert (want != q.argmax(-1)).any()  # the mask mattered for this draw
+    draws = np.stack([m.act(obs, 1.0, rng) for _ in range(400)])  # (400, 4)
+    for c in range(4):  # exploration: uniform over the allowed actions, never a masked one
+        assert set(np.unique(draws[:, c])) == set(np.flatnonzero(allowed[c]))
+
+
+def test_per_cav_rewards_enter_each_cavs_own_target():
+    m = module(gamma=0.9)
+    b = batch()
+    b["reward"] = torch.tensor([[1.0, 0.0, 2.0, -9.0], [0.5, 0.5, 0.5, 0.5], [3.0, 0.0, 0.0, 1.0]])
+    q = m.q_network(b["obs"]).gather(-1, b["action"][..., None])[..., 0]
+    v = m.target_network(b["next_obs"]).max(-1).values
+    alive = b["next_obs"]["agent_mask"].bool() & ~b["terminated"][:, None]
+    y = b["reward"] + 0.9 * v * alive  # CAV i's target uses its own reward r_i
+    mask = b["obs"]["agent_mask"].bool()
+    torch.testing.assert_close(m.td_loss(b), F.huber_loss(q[mask], y[mask].detach()))
+    shared = dict(b, reward=b["reward"].mean(-1))
+    assert abs((m.td_loss(shared) - m.td_loss(b)).item()) > 1e-3

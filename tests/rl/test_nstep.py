@@ -54,3 +54,13 @@ def test_the_td_target_uses_each_transitions_discount():
     y = b["reward"][:, None] + b["discount"][:, None] * v * alive
     mask = b["obs"]["agent_mask"].bool()
     torch.testing.assert_close(m.td_loss(b), F.huber_loss(q[mask], y[mask].detach()))
+
+
+def test_per_cav_rewards_are_summed_per_cav():
+    import numpy as np
+
+    got = run(NStepWindow(3, 0.5), [np.array([1.0, 0.0]), np.array([2.0, -9.0]), np.array([3.0, 0.0])], "terminated")
+    np.testing.assert_allclose(got[0][2], [1 + 0.5 * 2 + 0.25 * 3, 0.5 * -9.0])
+    np.testing.assert_allclose(got[1][2], [2 + 0.5 * 3, -9.0])
+    np.testing.assert_allclose(got[2][2], [3.0, 0.0])
+    assert [g[5] for g in got] == [0.125, 0.25, 0.5]
