@@ -7,7 +7,10 @@ SUMO and reads the same per-vehicle state through the same subscriptions
 handles collisions and exits, and builds the whole observation and reward.
 Resets are timed apart from steps.
 
-    python benchmarks/env_step.py [--steps 5000] [--repeats 3]
+With ``--action-mask`` the env also computes every CAV's allowed actions each step
+(``action_mask=True``, :mod:`gitsr.envs.masking`), timed in the same rounds as the plain env.
+
+    python benchmarks/env_step.py [--episodes 60] [--repeats 3] [--action-mask]
 """
 
 from __future__ import annotations
@@ -19,10 +22,10 @@ import time
 import numpy as np
 
 
-def run_env(seeds, policy_seed: int):
+def run_env(seeds, policy_seed: int, action_mask: bool = False):
     from gitsr.envs import HighwayOffRampEnv
 
-    env = HighwayOffRampEnv()
+    env = HighwayOffRampEnv(action_mask=action_mask)
     rng = np.random.default_rng(policy_seed)
     steps, step_time, reset_time = 0, 0.0, 0.0
     for seed in seeds:
@@ -74,14 +77,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=60)
     parser.add_argument("--repeats", type=int, default=3, help="alternating env/bare rounds; the best of each is kept")
+    parser.add_argument("--action-mask", action="store_true", help="also time the env with action_mask=True")
     args = parser.parse_args()
     seeds = list(range(args.episodes))
-    best = {"env": None, "bare": None}
+    best: dict = {"env": None, "bare": None, **({"env_masked": None} if args.action_mask else {})}
     for _ in range(args.repeats):
-        e = run_env(seeds, policy_seed=0)
+        runs = [("env", run_env(seeds, policy_seed=0))]
+        if args.action_mask:
+            runs.append(("env_masked", run_env(seeds, policy_seed=0, action_mask=True)))
         # libsumo is one simulation per process; the env closed it, the bare loop starts its own
-        b = run_bare(seeds, max_steps=200)
-        for name, (n, st, rt) in (("env", e), ("bare", b)):
+        runs.append(("bare", run_bare(seeds, max_steps=200)))
+        for name, (n, st, rt) in runs:
             rate = n / st
             if best[name] is None or rate > best[name]["steps_per_s"]:
                 best[name] = {"steps": n, "steps_per_s": rate, "reset_ms": 1e3 * rt / len(seeds)}
@@ -91,6 +97,9 @@ def main() -> None:
         "bare_libsumo": best["bare"],
         "ratio_env_over_bare": best["env"]["steps_per_s"] / best["bare"]["steps_per_s"],
     }
+    if args.action_mask:
+        result["env_masked"] = best["env_masked"]
+        result["ratio_masked_over_env"] = best["env_masked"]["steps_per_s"] / best["env"]["steps_per_s"]
     print(json.dumps(result, indent=2))
 
 

@@ -169,7 +169,8 @@ def _flatten(node, prefix=""):
 @pytest.mark.parametrize("variant, differs", [
     ("gitsr_plus_no_masking", {"model.action_masking": (True, False),
                                "data.env_kwargs.action_mask": (True, None)}),
-    ("gitsr_plus_no_success", {"data.env_kwargs.w_success": (20.0, None)}),
+    ("gitsr_plus_no_success", {"data.env_kwargs.w_success": (100.0, None)}),
+    ("gitsr_plus_no_per_cav", {"data.per_cav_reward": (True, False)}),
 ])
 def test_each_ablation_is_gitsr_plus_minus_one_component(variant, differs):
     import yaml

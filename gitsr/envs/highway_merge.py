@@ -173,7 +173,9 @@ class HighwayMergeEnv(SumoTask):
     the mean ``v / v_max`` of the CAVs on the road, ``R_collision`` minus the collisions
     involving a CAV in the step, ``R_merge`` the number of ramp CAVs that left the acceleration
     lane for the main road in the step (each merge is paid once). Terms in
-    ``info["reward_speed"]``, ``info["reward_collision"]``, ``info["reward_merge"]``.
+    ``info["reward_speed"]``, ``info["reward_collision"]``, ``info["reward_merge"]``; each CAV's
+    own reward (its ``v / v_max``, minus its collisions, whether it merged in the step, with the
+    same weights) in ``info["cav_reward"]`` ``(n_cavs,)``.
 
     **Start.** ``reset`` loads a fresh simulation seeded from the episode seed; every vehicle
     draws a departure time on the step grid in ``[0, depart_window]``, main-road vehicles a
@@ -344,6 +346,7 @@ class HighwayMergeEnv(SumoTask):
     def _reset_task(self) -> None:
         self._merged = np.zeros(self.n_cavs, bool)
         self._merges = 0
+        self._merged_now = np.zeros(self.n_cavs)  # per CAV, since the last step's reward
 
     def _lane_edge(self, lane_id: str) -> str | None:
         edge = lane_id.rsplit("_", 1)[0]
@@ -365,6 +368,7 @@ class HighwayMergeEnv(SumoTask):
             if k < self.n_ramp_cavs and row > 0 and not self._merged[k]:
                 self._merged[k] = True
                 self._merges += 1
+                self._merged_now[k] = 1.0
         return row
 
     @staticmethod
@@ -380,6 +384,12 @@ class HighwayMergeEnv(SumoTask):
         merges, self._merges = self._merges, 0
         return {"speed": speed_term(self._state, self.geometry), "collision": -float(n_collisions),
                 "merge": float(merges)}
+
+    def _cav_reward_terms(self, collided: np.ndarray) -> dict[str, np.ndarray]:
+        n, state = self.n_cavs, self._state
+        merged, self._merged_now = self._merged_now, np.zeros(n)
+        return {"speed": np.where(state.present[:n], state.v[:n] / self.network.v_max, 0.0),
+                "collision": -collided.astype(np.float64), "merge": merged}
 
     def _colour(self, k: int):
         from gitsr.envs.rendering import VEHICLE_COLOURS

@@ -72,6 +72,10 @@ def test_a_ramp_cav_that_changes_left_merges_once_and_reaches_the_end(make_merge
     assert trace[-1][2]["metrics"]["success_rate"] == 1.0
     assert trace[1][1] == pytest.approx(3 * trace[1][2]["reward_speed"] + 5 * 1.0)  # 3 R_speed + 9 R_coll + 5 R_merge
     assert trace[1][0]["features"][0, 2] == 2  # now in main lane 0: row 1
+    # each CAV's own reward: 3 v_i / v_max (features column 1) while on the road, and 5 for its own merge
+    for t, (obs, _, info) in enumerate(trace):
+        speed = np.where(obs["agent_mask"].astype(bool), obs["features"][:4, 1], 0.0)
+        np.testing.assert_allclose(info["cav_reward"], 3 * speed + 5 * np.array([merges[t], 0, 0, 0]), atol=1e-5)
 
 
 def test_a_ramp_vehicle_is_seen_in_row_0_by_a_main_road_cav(make_merge_env):

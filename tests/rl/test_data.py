@@ -165,8 +165,7 @@ def test_per_cav_rewards_are_stored_per_cav(tmp_path, monkeypatch):
 
 
 def test_per_cav_rewards_on_a_task_without_them_are_refused(tmp_path):
-    dm = ReplayDataModule(env_id="gitsr/HighwayMerge-v0", per_cav_reward=True,
-                          env_kwargs={"network_cache": str(tmp_path)})
+    dm = ReplayDataModule(per_cav_reward=True, env_kwargs={"network_cache": str(tmp_path)})
     with pytest.raises(ValueError, match="per_cav_reward needs each CAV's own reward"):
-        dm.reward_of(1.0, {})
+        dm.reward_of(1.0, {})  # an env whose info has no "cav_reward"
     assert ReplayDataModule().reward_of(1.0, {}) == 1.0

@@ -5,7 +5,7 @@ trainer:
   logger:
     init_args: {name: gitsr_plus_no_masking}
 model:
-  gamma: 0.95
+  gamma: 0.98
   double_dqn: true
   action_masking: false
   q_network:
@@ -31,7 +31,8 @@ model:
                 num_layers: 2
                 conv: torch_geometric.nn.DenseGCNConv
 data:
-  env_kwargs: {w_success: 20.0}
+  env_kwargs: {w_success: 100.0}
+  per_cav_reward: true
   n_step: 3
   prioritized: true
   beta_steps: 30000

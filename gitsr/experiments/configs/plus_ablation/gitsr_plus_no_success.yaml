@@ -1,11 +1,11 @@
-# gitsr_plus without the success term (w_success 0: the paper's reward); everything else as in
+# gitsr_plus without the success term (w_success 0: the paper's reward terms); everything else as in
 # recipes/gitsr_plus.yaml (tests/test_recipes.py checks that this is the only difference).
 trainer:
   max_epochs: 500
   logger:
     init_args: {name: gitsr_plus_no_success}
 model:
-  gamma: 0.95
+  gamma: 0.98
   double_dqn: true
   action_masking: true
   q_network:
@@ -32,6 +32,7 @@ model:
                 conv: torch_geometric.nn.DenseGCNConv
 data:
   env_kwargs: {action_mask: true}
+  per_cav_reward: true
   n_step: 3
   prioritized: true
   beta_steps: 30000
