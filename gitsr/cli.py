@@ -169,7 +169,7 @@ def _report(args: argparse.Namespace) -> None:
         if not sep or not a or not b:
             raise ValueError(f"--compare takes METHOD:OTHER, got {spec!r}")
         pairs.append((a, b))
-    result = write_report(args.folder, args.output, window=args.window, comparisons=pairs or None)
+    result = write_report(args.folder, args.output, window=args.window, comparisons=pairs or None, also=args.also)
     print(result.pop("table"))
     print(json.dumps(result, indent=2))
 
@@ -254,6 +254,9 @@ def main(argv: list[str] | None = None) -> None:
     rp.add_argument("--window", type=int, default=25, help="moving-average window of the curves, in episodes")
     rp.add_argument("--compare", action="append", metavar="METHOD:OTHER",
                     help="a pair to test (Welch, probability of improvement); repeatable; default: the paper's pairs")
+    rp.add_argument("--with", dest="also", action="append", metavar="FOLDER",
+                    help="another experiment folder evaluated on the same episodes whose trials join the table "
+                         "(e.g. an ablation next to its full recipe); repeatable")
     rp.set_defaults(func=_report)
     args = parser.parse_args(argv)
     try:

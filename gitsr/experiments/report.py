@@ -186,12 +186,13 @@ def _fmt(values: list[float]) -> str:
 
 
 def write_report(folder: str | Path, out: str | Path | None = None, window: int = 25,
-                 comparisons: list[tuple[str, str]] | None = None) -> dict:
+                 comparisons: list[tuple[str, str]] | None = None, also: list[str | Path] | None = None) -> dict:
     """Write ``results.md``, ``results.csv`` and the figures into ``out`` (default ``<folder>/report``).
 
     ``results.md`` also holds the statistics: per method a 95% bootstrap CI and the IQM, and for
     each of ``comparisons`` (default: the paper's pairs that are present) Welch's test and the
-    probability of improvement."""
+    probability of improvement. ``also``: further experiment folders whose trials join the table (e.g. an
+    ablation's next to its full recipe's); they must have been evaluated on the same episodes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -203,6 +204,19 @@ def write_report(folder: str | Path, out: str | Path | None = None, window: int 
     methods = load_trials(folder)
     if not methods:
         raise ValueError(f"{folder}: no finished trial to report")
+    exp = yaml.safe_load((folder / "experiment.yaml").read_text()) if (folder / "experiment.yaml").is_file() else {}
+    for other in map(Path, also or []):
+        if not (other / "trials").is_dir():
+            raise FileNotFoundError(f"{other} is not an experiment folder (no trials/)")
+        theirs = yaml.safe_load((other / "experiment.yaml").read_text()) if (other / "experiment.yaml").is_file() else {}
+        keys = ("eval_episodes", "eval_seed", "eval_env_kwargs")
+        if any(exp.get(k) != theirs.get(k) for k in keys):
+            raise ValueError(f"{other} was evaluated on other episodes or env arguments than {folder} "
+                             f"({ {k: theirs.get(k) for k in keys} } vs { {k: exp.get(k) for k in keys} })")
+        for method, seeds in load_trials(other).items():
+            if method in methods:
+                raise ValueError(f"method {method!r} is in both {folder} and {other}")
+            methods[method] = seeds
     rows = []
     for method, seeds in sorted(methods.items()):
         rows.append([method, str(len(seeds))] + [_fmt([s["eval"][m] for s in seeds]) for m in METRICS])
@@ -214,7 +228,6 @@ def write_report(folder: str | Path, out: str | Path | None = None, window: int 
     with open(out / "results.csv", "w", newline="") as f:
         csv.writer(f).writerows([header] + rows)
     md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
-    exp = yaml.safe_load((folder / "experiment.yaml").read_text()) if (folder / "experiment.yaml").is_file() else {}
     note = (f"\nMethods: mean ± std over seeds of each trained policy's greedy evaluation "
             f"({exp.get('eval_episodes', '?')} episodes from seed {exp.get('eval_seed', '?')}, held out from training). "
             "References: mean ± std over the same episodes.\n")

@@ -85,6 +85,26 @@ def test_report_writes_the_table_and_figures(experiment, tmp_path):
         assert (tmp_path / fig).stat().st_size > 5000, fig
 
 
+def test_report_joins_another_folder_evaluated_on_the_same_episodes(experiment, tmp_path):
+    folder, *_ = experiment
+    other = tmp_path / "ablation"
+    (other / "trials").mkdir(parents=True)
+    shutil.copy(folder / "experiment.yaml", other / "experiment.yaml")
+    trial = other / "trials" / "gitsr_minus-seed0"
+    shutil.copytree(folder / "trials" / "gitsr-seed0", trial)
+    done = json.loads((trial / "done.json").read_text())
+    (trial / "done.json").write_text(json.dumps(dict(done, recipe="gitsr_minus")))
+    proc = gitsr("report", str(folder), "--with", str(other), "--output", str(tmp_path / "out"),
+                 "--compare", "gitsr:gitsr_minus")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    table = (tmp_path / "out" / "results.md").read_text()
+    assert "| gitsr | 1 |" in table and "| gitsr_minus | 1 |" in table and "gitsr vs gitsr_minus" in table
+    exp = yaml.safe_load((other / "experiment.yaml").read_text())
+    write(other / "experiment.yaml", dict(exp, eval_seed=exp["eval_seed"] + 1))
+    proc = gitsr("report", str(folder), "--with", str(other), "--output", str(tmp_path / "out2"))
+    assert proc.returncode != 0 and "evaluated on other episodes" in proc.stderr
+
+
 def test_an_interrupted_trial_is_retrained_and_evaluates_its_own_model(experiment):
     folder, *_ = experiment
     checkpoints = folder / "trials" / "gitsr-seed0" / "checkpoints"
