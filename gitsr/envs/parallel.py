@@ -16,8 +16,16 @@ from gitsr.envs.highway_offramp import CavStatus, HighwayOffRampEnv
 __all__ = ["CavParallelEnv", "HighwayOffRampParallelEnv", "PER_AGENT_KEYS"]
 
 #: observation keys with one row per CAV (the agent gets its own row); the others are shared
-PER_AGENT_KEYS = ("agent_grid", "scene_ego")
+PER_AGENT_KEYS = ("agent_grid", "scene_ego", "action_mask")
 
+
+
+def _row(space: spaces.Space, i: int) -> spaces.Space:
+    """The space of row ``i`` of a per-CAV key."""
+    if isinstance(space, spaces.MultiBinary):  # action_mask (n_cavs, 9) -> (9,), PettingZoo's action mask
+        return spaces.MultiBinary(space.shape[1:])
+    assert isinstance(space, spaces.Box)
+    return spaces.Box(space.low[i], space.high[i], dtype=space.dtype)
 
 
 class CavParallelEnv(ParallelEnv):
@@ -32,7 +40,9 @@ class CavParallelEnv(ParallelEnv):
     **Observation** of agent ``i``: a ``Dict`` with its own rows of the per-CAV arrays
     (``agent_grid`` ``(n_lanes, grid_cells)``, ``scene_ego`` ``(2,)``), every shared array of
     the env (``scene_grid``, ``features``, ``adjacency``, ``vehicle_mask``, ``cav_mask``,
-    ``agent_mask``) and ``agent_index`` = ``i``, its slot in ``features``/``adjacency``.
+    ``agent_mask``) and ``agent_index`` = ``i``, its slot in ``features``/``adjacency``; from an
+    env built with ``action_mask=True`` also its own ``action_mask`` ``(9,)``, PettingZoo's
+    convention for masked policies.
 
     **Action** ``Discrete(9)``, the env's per-CAV action. ``step`` needs an action for every
     agent in ``agents`` and refuses others.
@@ -61,9 +71,7 @@ class CavParallelEnv(ParallelEnv):
         shared = {k: s for k, s in wrapped.observation_space.spaces.items() if k not in PER_AGENT_KEYS}
         self._observation_spaces = {}
         for i, agent in enumerate(self.possible_agents):
-            own = {k: spaces.Box(wrapped.observation_space[k].low[i], wrapped.observation_space[k].high[i],
-                                 dtype=wrapped.observation_space[k].dtype)
-                   for k in PER_AGENT_KEYS if k in wrapped.observation_space.spaces}
+            own = {k: _row(wrapped.observation_space[k], i) for k in PER_AGENT_KEYS if k in wrapped.observation_space.spaces}
             self._observation_spaces[agent] = spaces.Dict({**own, **shared, "agent_index": spaces.Discrete(n)})
         self._action_spaces = {a: spaces.Discrete(int(wrapped.action_space.nvec[i]))
                                for i, a in enumerate(self.possible_agents)}

@@ -81,3 +81,14 @@ def test_the_merge_task_has_the_same_view(make_merge_env):
     assert obs["cav0"]["agent_grid"].shape == (4, 51)  # 3 main lanes + the ramp row
     _, _, _, _, infos = env.step({a: 4 for a in env.agents})
     assert "reward_merge" in next(iter(infos.values()))
+
+
+def test_each_agent_gets_its_own_action_mask(make_parallel_env):
+    env = make_parallel_env(action_mask=True)
+    parallel_api_test(env, num_cycles=100)
+    obs, _ = env.reset(seed=5)
+    full = env.env.allowed_actions()  # the wrapped task env's (n_cavs, 9)
+    assert obs
+    for agent, view in obs.items():
+        assert view["action_mask"].shape == (9,) and env.observation_space(agent).contains(view)
+        np.testing.assert_array_equal(view["action_mask"], full[view["agent_index"]])
