@@ -22,7 +22,7 @@ ABLATION_PAIRS = {"gitsr": "gitsr_scenecentric", "madqn_scene": "madqn_scene_sce
 # the comparisons the paper makes: (method, against)
 PAPER_COMPARISONS = [("gitsr", "madqn"), ("gitsr", "madqn_transformer"), ("madqn_transformer", "madqn"),
                      *ABLATION_PAIRS.items()]
-COMPARED = ("success_rate", "collisions", "return")
+COMPARED = ("success_rate", "collisions", "mean_speed", "return")
 
 
 def load_trials(folder: Path) -> dict[str, list[dict]]:
