@@ -150,9 +150,11 @@ def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
     seed x episode results, ``*`` where p < 0.05."""
     from gitsr.experiments.stats import bootstrap_ci, iqm, probability_of_improvement, welch
 
+    # the compared metrics every trial has (an evaluation always has all four; hand-made data may not)
+    compared = [m for m in COMPARED if all(m in s["eval"] for seeds in methods.values() for s in seeds)]
     lines = ["| method | metric | mean over seeds [95% bootstrap CI] | IQM over seed x episode |", "|---|---|---|---|"]
     for method, seeds in sorted(methods.items()):
-        for m in COMPARED:
+        for m in compared:
             means = [s["eval"][m] for s in seeds]
             low, high = bootstrap_ci(means)
             flat = [v for s in seeds for v in s["episodes"][m]]
@@ -164,7 +166,7 @@ def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
         lines += ["", "| comparison | metric | Welch p (seeds) | P(first better) | significant at 0.05 |",
                   "|---|---|---|---|---|"]
         for a, b in pairs:
-            for m in COMPARED:
+            for m in compared:
                 ma, mb = [s["eval"][m] for s in methods[a]], [s["eval"][m] for s in methods[b]]
                 fa = [v for s in methods[a] for v in s["episodes"][m]] or ma
                 fb = [v for s in methods[b] for v in s["episodes"][m]] or mb

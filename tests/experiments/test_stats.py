@@ -56,3 +56,17 @@ def test_the_report_marks_a_real_difference_and_not_a_tie():
     assert rows[("good vs bad", "collisions / episode")].rstrip().endswith("| 1.00 | * |")  # fewer is better
     assert rows[("same vs bad", "success rate")].rstrip().endswith("| 0.50 |  |")  # a tie: not significant
     assert "good | success rate | 0.910 [0.900, 0.920] | 0.900 |" in table
+
+
+def test_the_report_compares_speed_when_the_trials_have_it():
+    from gitsr.experiments.report import _statistics_tables
+
+    def method(speed):
+        return [{"seed": k, "eval": {"success_rate": 0.5, "collisions": 1.0, "mean_speed": speed + 0.1 * k,
+                                     "return": 100.0},
+                 "episodes": {"success_rate": [0.5] * 5, "collisions": [1.0] * 5, "mean_speed": [speed + 0.1 * k] * 5,
+                              "return": [100.0] * 5}} for k in range(3)]
+
+    table = _statistics_tables({"fast": method(20.0), "slow": method(10.0)}, comparisons=[("fast", "slow")])
+    row = next(line for line in table.splitlines() if line.startswith("| fast vs slow | mean CAV speed"))
+    assert row.endswith("| 1.00 | * |")  # every fast result beats every slow one, and significantly
