@@ -5,6 +5,18 @@ from gitsr.rl import ReplayBuffer, ReplayDataModule
 from gitsr.rl.data import TRAIN_SEED_OFFSET
 
 
+def short_fit(tmp_path, recipe: str, *args: str, epochs: int = 2):
+    """A real fit of ``recipe`` on SUMO: 60 warm-up steps, a 2000-transition buffer, ``epochs`` episodes."""
+    from gitsr.cli import lightning_cli
+
+    cli = lightning_cli(["--config", recipe, "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
+                         f"--trainer.max_epochs={epochs}", "--trainer.enable_progress_bar=false",
+                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
+                         *args], run=False)
+    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    return cli
+
+
 def test_epsilon_falls_linearly_then_stays():
     dm = ReplayDataModule(epsilon_start=0.99, epsilon_end=0.001, epsilon_decay_steps=40_000)
     for steps, want in ((0, 0.99), (20_000, (0.99 + 0.001) / 2), (40_000, 0.001), (90_000, 0.001)):
@@ -76,14 +88,8 @@ def test_check_model_names_a_width_that_does_not_fit_the_env(tmp_path):
 def test_n_step_transitions_are_stored_with_their_discounts(tmp_path, monkeypatch):
     from pathlib import Path
 
-    from gitsr.cli import lightning_cli
-
     monkeypatch.chdir(Path(__file__).parents[2])
-    cli = lightning_cli(["--config", "quick", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
-                         "--trainer.max_epochs=2", "--trainer.enable_progress_bar=false",
-                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
-                         "--data.n_step=3"], run=False)
-    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    cli = short_fit(tmp_path, "quick", "--data.n_step=3")
     buf = cli.datamodule.buffer
     discounts = set(np.round(buf.discount[: len(buf)].astype(np.float64), 6).tolist())
     gamma = cli.model.gamma
@@ -95,15 +101,10 @@ def test_n_step_transitions_are_stored_with_their_discounts(tmp_path, monkeypatc
 def test_prioritized_replay_trains_and_moves_priorities(tmp_path, monkeypatch):
     from pathlib import Path
 
-    from gitsr.cli import lightning_cli
     from gitsr.rl.prioritized import PrioritizedReplayBuffer
 
     monkeypatch.chdir(Path(__file__).parents[2])
-    cli = lightning_cli(["--config", "quick", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
-                         "--trainer.max_epochs=2", "--trainer.enable_progress_bar=false",
-                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
-                         "--data.prioritized=true", "--data.beta_steps=100"], run=False)
-    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    cli = short_fit(tmp_path, "quick", "--data.prioritized=true", "--data.beta_steps=100")
     dm = cli.datamodule
     assert isinstance(dm.buffer, PrioritizedReplayBuffer) and cli.trainer.global_step > 0
     priorities = dm.buffer.tree.get(np.arange(len(dm.buffer)))
@@ -114,15 +115,10 @@ def test_prioritized_replay_trains_and_moves_priorities(tmp_path, monkeypatch):
 def test_masked_training_stores_the_masks_and_acts_within_them(tmp_path, monkeypatch):
     from pathlib import Path
 
-    from gitsr.cli import lightning_cli
     from gitsr.envs.actions import LAT_KEEP, LON_DECELERATE, compose
 
     monkeypatch.chdir(Path(__file__).parents[2])
-    cli = lightning_cli(["--config", "gitsr_plus", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
-                         "--trainer.max_epochs=2", "--trainer.enable_progress_bar=false",
-                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
-                         "--data.epsilon_decay_steps=20"], run=False)
-    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    cli = short_fit(tmp_path, "gitsr_plus", "--data.epsilon_decay_steps=20")
     buf = cli.datamodule.buffer
     n = len(buf)
     masks, actions = buf.obs["action_mask"][:n], buf.action[:n]
@@ -149,14 +145,8 @@ def test_masking_without_the_env_masks_is_refused(tmp_path):
 def test_per_cav_rewards_are_stored_per_cav(tmp_path, monkeypatch):
     from pathlib import Path
 
-    from gitsr.cli import lightning_cli
-
     monkeypatch.chdir(Path(__file__).parents[2])
-    cli = lightning_cli(["--config", "quick", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
-                         "--trainer.max_epochs=1", "--trainer.enable_progress_bar=false",
-                         "--trainer.enable_checkpointing=false", "--data.warmup_steps=60", "--data.buffer_size=2000",
-                         "--data.per_cav_reward=true"], run=False)
-    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    cli = short_fit(tmp_path, "quick", "--data.per_cav_reward=true", epochs=1)
     buf = cli.datamodule.buffer
     rewards = buf.reward[: len(buf)]
     assert rewards.shape == (len(buf), 4) and cli.trainer.global_step > 0
