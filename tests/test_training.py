@@ -113,7 +113,8 @@ def test_bad_config_is_named(tmp_path):
 @pytest.mark.parametrize("arg, message", [
     ("--data.batch_size=0", "batch_size must be at least 1, got 0"),
     ("--model.gamma=1.5", "gamma must be in [0, 1], got 1.5"),
-    ("--data.env_kwargs.n_cavs=0", "n_cavs must be at least 1, got 0"),
+    ("--data.env_kwargs.n_cavs=0", "n_cavs must be an integer >= 1, got 0"),
+    ("--data.env_kwargs.hdv_depart_speed=-5", "hdv_depart_speed must be a finite number >= 0, got -5"),
     ("--data.env_kwargs.exits=[]", "exits must give at least one off-ramp position"),
     ("--data.env_kwargs.n_hdvs=6", "set in_dim: 110 in the recipe"),  # a width given in the recipe must fit
     ("--data.buffer_size=10", "buffer_size (10) must hold at least one batch"),

@@ -9,10 +9,11 @@ from typing import Sequence
 
 import numpy as np
 
-from gitsr.envs.network import write_vtypes
+from gitsr.envs.network import VEHICLE_LENGTH, write_vtypes
 from gitsr.envs.observation import SceneGeometry, speed_term
 from gitsr.envs.sumo import Departure, cached_build, netconvert, write_plain_xml
-from gitsr.envs.task import CavStatus, SumoTask, cache_folder, check_lengths, require_int
+from gitsr.envs.arguments import NON_NEGATIVE, POSITIVE, REAL, Number, check_numbers
+from gitsr.envs.task import COMMON_NUMBERS, CavStatus, SumoTask, cache_folder
 
 __all__ = ["HighwayMergeEnv", "MergeRoad", "build_merge_road"]
 
@@ -158,8 +159,9 @@ class HighwayMergeEnv(SumoTask):
     :mod:`gitsr.envs.actions`): lat {change left, keep, change right}, lon {accelerate, keep,
     decelerate}. A change left from the acceleration lane is the merge; a change right from
     main lane 0 onto the acceleration lane is allowed (and leads nowhere); no change is made on
-    the ramp or inside a junction. SUMO's safety checks are off for CAVs (speed mode 0,
-    lane-change mode 0).
+    the ramp or inside a junction. A change is made from the CAV's SUMO lane, not its row: on
+    ``main0`` and ``main2`` (no acceleration lane beside) "right" from main lane 0 is no change.
+    SUMO's safety checks are off for CAVs (speed mode 0, lane-change mode 0).
 
     **Success and failure.** A CAV that reaches the road's end has succeeded. A CAV still on the
     acceleration lane when its front is within 1 m of the lane's end has failed (it could not
@@ -172,7 +174,8 @@ class HighwayMergeEnv(SumoTask):
     **Reward** ``w_speed * R_speed + w_collision * R_collision + w_merge * R_merge``: ``R_speed``
     the mean ``v / v_max`` of the CAVs on the road, ``R_collision`` minus the collisions
     involving a CAV in the step, ``R_merge`` the number of ramp CAVs that left the acceleration
-    lane for the main road in the step (each merge is paid once). Terms in
+    lane for the main road in the step (each merge is paid once; a ramp CAV a hand-made scenario
+    places on the main road has no merge to make and is never paid one). Terms in
     ``info["reward_speed"]``, ``info["reward_collision"]``, ``info["reward_merge"]``; each CAV's
     own reward (its ``v / v_max``, minus its collisions, whether it merged in the step, with the
     same weights) in ``info["cav_reward"]`` ``(n_cavs,)``.
@@ -181,11 +184,13 @@ class HighwayMergeEnv(SumoTask):
     draws a departure time on the step grid in ``[0, depart_window]``, main-road vehicles a
     lane; ramp vehicles start at the ramp's start. A hand-made scenario:
     ``reset(options={"departures": [Departure(...)]})`` with rows as lanes (row 0 at an x before
-    ``merge_x`` is the ramp, after it the acceleration lane).
+    ``merge_x`` is the ramp, after it the acceleration lane), checked as in the off-ramp task.
 
     **Episode end.** *Terminated* when every CAV is done; *truncated* after
     ``max_episode_steps``. ``info["metrics"]``: ``success_rate``, ``collisions``, ``mean_speed``,
     ``return``, as in the off-ramp task.
+
+    Every numeric argument is checked first (``HighwayMergeEnv.NUMBERS``), as in the off-ramp task.
 
     Args:
         n_cavs: CAVs (default ``4``). n_ramp_cavs: of them, starting on the ramp (default half,
@@ -205,6 +210,12 @@ class HighwayMergeEnv(SumoTask):
             SUMO-native reference policy).
         cav_safety, action_mask, network_cache, sumo_args, render_mode: as in :class:`~gitsr.envs.HighwayOffRampEnv`.
     """
+
+    #: ``ramp_length`` and ``accel_length`` leave room for the junctions
+    NUMBERS = {**COMMON_NUMBERS, "n_ramp_cavs": Number(low=0, integer=True, optional=True),
+               "n_ramp_hdvs": Number(low=0, integer=True, optional=True), "road_length": POSITIVE,
+               "n_lanes": Number(low=1, integer=True), "merge_x": NON_NEGATIVE, "accel_length": Number(low=20.0),
+               "ramp_length": Number(low=20.0), "w_merge": REAL}
 
     def __init__(
         self,
@@ -238,12 +249,11 @@ class HighwayMergeEnv(SumoTask):
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
+        check_numbers(self.NUMBERS, locals())
         if n_ramp_cavs is None:
-            n_ramp_cavs = n_cavs // 2 if isinstance(n_cavs, int) else n_cavs
+            n_ramp_cavs = n_cavs // 2
         if n_ramp_hdvs is None:
-            n_ramp_hdvs = int(round(0.3 * n_hdvs)) if isinstance(n_hdvs, int) else n_hdvs
-        for name, value in (("n_lanes", n_lanes), ("n_ramp_cavs", n_ramp_cavs), ("n_ramp_hdvs", n_ramp_hdvs)):
-            require_int(name, value)
+            n_ramp_hdvs = int(round(0.3 * n_hdvs))
         self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                           accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
                           cav_safety, action_mask)
@@ -251,11 +261,6 @@ class HighwayMergeEnv(SumoTask):
             raise ValueError(f"n_ramp_cavs must be in 0..n_cavs={n_cavs}, got {n_ramp_cavs}")
         if not 0 <= n_ramp_hdvs <= n_hdvs:
             raise ValueError(f"n_ramp_hdvs must be in 0..n_hdvs={n_hdvs}, got {n_ramp_hdvs}")
-        if n_lanes < 1:
-            raise ValueError(f"n_lanes must be at least 1, got {n_lanes}")
-        check_lengths(road_length=road_length, accel_length=accel_length, ramp_length=ramp_length)
-        if ramp_length < 20 or accel_length < 20:
-            raise ValueError("ramp_length and accel_length must be at least 20 m (room for the junctions)")
         if merge_x < 0.95 * ramp_length + 5 or merge_x + accel_length > road_length - 25:
             raise ValueError(f"the ramp ({ramp_length} m before merge_x={merge_x}) must start after x = 5 m and the "
                              f"acceleration lane end ({merge_x + accel_length} m) 25 m before the road's end "
@@ -296,6 +301,11 @@ class HighwayMergeEnv(SumoTask):
             if not low <= dep.x < high:
                 raise ValueError(f"departure x={dep.x} in row {dep.lane} is off the road [{low:.1f}, {high:.1f})")
             self._locate(dep.lane, dep.x)
+
+    def _front_x(self, dep: Departure) -> float:
+        if dep.x is not None:
+            return dep.x
+        return VEHICLE_LENGTH + (self.network.ramp_start_x if dep.lane == 0 else 0.0)  # back at the ramp's start
 
     def _locate(self, row: int, x: float) -> tuple[str, int, float]:
         """(edge, SUMO lane index, position on the edge) of row ``row`` at ``x``."""
@@ -344,9 +354,8 @@ class HighwayMergeEnv(SumoTask):
             raise RuntimeError(f"SUMO refused {dep}: {exc}") from exc
 
     def _reset_task(self) -> None:
-        self._merged = np.zeros(self.n_cavs, bool)
-        self._merges = 0
-        self._merged_now = np.zeros(self.n_cavs)  # per CAV, since the last step's reward
+        # the step after which each ramp CAV merged (-1: not yet): paid in that step's reward, once
+        self._merged_at = np.full(self.n_cavs, -1, np.int64)
 
     def _lane_edge(self, lane_id: str) -> str | None:
         edge = lane_id.rsplit("_", 1)[0]
@@ -365,10 +374,10 @@ class HighwayMergeEnv(SumoTask):
                 self._status[k] = CavStatus.LEFT_END  # at the end of the acceleration lane: could not merge
                 self._remove(vid)
                 return None
-            if k < self.n_ramp_cavs and row > 0 and not self._merged[k]:
-                self._merged[k] = True
-                self._merges += 1
-                self._merged_now[k] = 1.0
+            # a merge is a ramp CAV leaving row 0 for the main road: one placed on the main road never merges
+            state = self._state
+            if k < self.n_ramp_cavs and row > 0 and self._merged_at[k] < 0 and state.present[k] and state.lane[k] == 0:
+                self._merged_at[k] = self._t + 1
         return row
 
     @staticmethod
@@ -381,13 +390,12 @@ class HighwayMergeEnv(SumoTask):
         self._status[i] = CavStatus.EXITED  # reached the road's end
 
     def _reward_terms(self, n_collisions: int) -> dict[str, float]:
-        merges, self._merges = self._merges, 0
         return {"speed": speed_term(self._state, self.geometry), "collision": -float(n_collisions),
-                "merge": float(merges)}
+                "merge": float(np.count_nonzero(self._merged_at == self._t))}
 
     def _cav_reward_terms(self, collided: np.ndarray) -> dict[str, np.ndarray]:
         n, state = self.n_cavs, self._state
-        merged, self._merged_now = self._merged_now, np.zeros(n)
+        merged = (self._merged_at == self._t).astype(np.float64)
         return {"speed": np.where(state.present[:n], state.v[:n] / self.network.v_max, 0.0),
                 "collision": -collided.astype(np.float64), "merge": merged}
 

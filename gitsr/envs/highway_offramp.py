@@ -10,7 +10,8 @@ import numpy as np
 from gitsr.envs.network import RoadNetwork, cached_network, write_vtypes
 from gitsr.envs.observation import SceneGeometry, cav_reward_terms, reward_terms
 from gitsr.envs.sumo import Departure
-from gitsr.envs.task import CavStatus, SumoTask, cache_folder, check_lengths, require_int
+from gitsr.envs.arguments import POSITIVE, REAL, Number, check_numbers
+from gitsr.envs.task import COMMON_NUMBERS, CavStatus, SumoTask, cache_folder
 
 __all__ = ["HighwayOffRampEnv", "Departure", "CavStatus"]
 
@@ -78,7 +79,9 @@ class HighwayOffRampEnv(SumoTask):
     departure time uniformly on the step grid in ``[0, depart_window]``; HDVs depart at
     ``hdv_depart_speed``, CAVs at ``cav_depart_speed``, with their backs at the road
     start. The simulation then runs until the first CAV is on the road. A hand-made
-    scenario replaces the draw: ``reset(options={"departures": [Departure(...), ...]})``.
+    scenario replaces the draw: ``reset(options={"departures": [Departure(...), ...]})``. Two of its
+    vehicles that would overlap (one lane, one step, less than a vehicle length apart) are refused;
+    one that SUMO's insertion rules still delay (too close to brake for) gets a ``RuntimeWarning``.
 
     **Episode end.** *Terminated* when every CAV has departed and none is left on the
     road (each exited, collided or left by the road's end; CAVs missing from a hand-made
@@ -91,6 +94,10 @@ class HighwayOffRampEnv(SumoTask):
     **libsumo** runs one simulation per process: resetting a second env while
     another one's simulation is open raises ``RuntimeError``; run further envs in other processes
     (e.g. ``gymnasium.vector.AsyncVectorEnv``). ``close`` is idempotent.
+
+    Every numeric argument is checked first (finite, an integer where a count, in the range of
+    ``HighwayOffRampEnv.NUMBERS``), with a ``ValueError`` naming it, before a road is built or
+    SUMO started.
 
     Args:
         n_cavs: CAVs controlled by the agent (default ``4``).
@@ -140,6 +147,10 @@ class HighwayOffRampEnv(SumoTask):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+    NUMBERS = {**COMMON_NUMBERS, "road_length": POSITIVE, "n_lanes": Number(low=1, integer=True),
+               "exits": Number(low=0.0, low_open=True, each=True),
+               "cav_exits": Number(low=1, integer=True, each=True, optional=True),
+               "intention_length": POSITIVE, "w_intention": REAL, "w_success": REAL}
 
     def __init__(
         self,
@@ -172,7 +183,7 @@ class HighwayOffRampEnv(SumoTask):
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
-        require_int("n_lanes", n_lanes)
+        check_numbers(self.NUMBERS, locals())
         self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                           accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
                           cav_safety, action_mask)
@@ -181,13 +192,10 @@ class HighwayOffRampEnv(SumoTask):
             raise ValueError("exits must give at least one off-ramp position, got none")
         if cav_exits is None:
             cav_exits = [i * len(exits) // n_cavs + 1 for i in range(n_cavs)]
-        for e in cav_exits:
-            require_int("cav_exits", e)
         cav_exits = tuple(int(e) for e in cav_exits)
         if len(cav_exits) != n_cavs or not all(1 <= e <= len(exits) for e in cav_exits):
             raise ValueError(f"cav_exits must give an exit in 1..{len(exits)} for each of the {n_cavs} CAVs, "
                              f"got {list(cav_exits)}")
-        check_lengths(intention_length=intention_length)
         self.cav_exits = cav_exits
         self.intention_length = float(intention_length)
         self.w_speed, self.w_collision, self.w_intention = float(w_speed), float(w_collision), float(w_intention)
@@ -254,7 +262,7 @@ class HighwayOffRampEnv(SumoTask):
     def _lane_edge(self, lane_id: str) -> int | None:
         return self._lane_edges.get(lane_id)
 
-    def _steer(self, i: int, vid: str, lane: int, edge: int | None) -> None:
+    def _steer(self, i: int, vid: str, lane: int | None, edge: int | None) -> None:
         # SUMO moves before it changes lanes: the lane now decides the diverge; a wrong-lane
         # vehicle routed onto the ramp would stop there for good, so route it along its lane
         if edge is not None:

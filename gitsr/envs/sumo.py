@@ -8,7 +8,9 @@ import subprocess
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, ClassVar, Sequence
+
+from gitsr.envs.arguments import Number, check_numbers
 
 __all__ = ["SumoSession", "Departure", "sumo_home", "netconvert", "write_plain_xml", "cached_build",
            "default_cache_root", "STATE_VARS"]
@@ -126,6 +128,19 @@ class Departure:
     lane: int = 0
     x: float | None = None
     speed: float | None = None
+
+    #: what each numeric field may be; the env checks the rest against its road (lanes, x, v_max)
+    NUMBERS: ClassVar[dict[str, Number]] = {
+        "index": Number(low=0, integer=True), "time": Number(low=0.0), "lane": Number(low=0, integer=True),
+        "x": Number(optional=True), "speed": Number(low=0.0, optional=True)}
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("cav", "hdv"):
+            raise ValueError(f"Departure.kind must be 'cav' or 'hdv', got {self.kind!r}")
+        try:
+            check_numbers(self.NUMBERS, vars(self))
+        except ValueError as exc:
+            raise ValueError(f"Departure({self.kind!r}, ...): {exc}") from None
 
 
 def write_plain_xml(directory: Path, nodes: Sequence[str], edges: Sequence[str],

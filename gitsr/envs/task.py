@@ -19,12 +19,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from gitsr.envs.arguments import COUNT, NON_NEGATIVE, POSITIVE, REAL, Number
 from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, N_ACTIONS, N_LAT, split
 from gitsr.envs.masking import action_mask
+from gitsr.envs.network import VEHICLE_LENGTH
 from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
 from gitsr.envs.sumo import Departure, SumoSession
 
-__all__ = ["SumoTask", "CavStatus", "CAV_SAFETY_MODES", "OWNED_SUMO_OPTIONS", "require_int"]
+__all__ = ["SumoTask", "CavStatus", "CAV_SAFETY_MODES", "OWNED_SUMO_OPTIONS", "COMMON_NUMBERS", "sumo_lane_index"]
 
 # SUMO options the env sets itself (with their short forms): the metrics, the collision rules and the
 # scenario depend on them, so ``sumo_args`` may not change them
@@ -55,9 +57,19 @@ class CavStatus(IntEnum):
     ABSENT = 5  #: not in this episode's hand-made scenario (not counted in the metrics)
 
 
-def require_int(name: str, value) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
+#: What each numeric argument every task has may be (a task's ``NUMBERS`` adds its own): checked, all in one
+#: place, first thing in the task's constructor. The bounds past "finite and positive" keep an episode
+#: finite: SUMO's time resolution is 1 ms, and ``reset`` steps through the whole departure window.
+COMMON_NUMBERS: dict[str, Number] = {
+    "n_cavs": Number(low=1, integer=True), "n_hdvs": COUNT,
+    "v_max": POSITIVE, "step_length": Number(low=0.001, high=60.0),
+    "hdv_depart_speed": NON_NEGATIVE, "cav_depart_speed": NON_NEGATIVE,
+    "depart_window": Number(low=0.0, high=3600.0),
+    "accel": POSITIVE, "decel": POSITIVE, "perception_range": POSITIVE,
+    "grid_cells": Number(low=3, high=2001, integer=True),
+    "w_speed": REAL, "w_collision": REAL,
+    "max_episode_steps": Number(low=1, integer=True),
+}
 
 
 class SumoTask(gym.Env):
@@ -76,6 +88,8 @@ class SumoTask(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+    #: the task's numeric arguments and what each may be (:mod:`gitsr.envs.arguments`)
+    NUMBERS: dict[str, Number] = COMMON_NUMBERS
 
     # set by the task before _setup (see the class docstring)
     network: Any
@@ -88,25 +102,18 @@ class SumoTask(gym.Env):
     def _common_args(self, n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                      accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
                      cav_safety: str = "off", action_mask: bool = False) -> None:
-        for name, value in (("n_cavs", n_cavs), ("n_hdvs", n_hdvs), ("grid_cells", grid_cells),
-                            ("max_episode_steps", max_episode_steps)):
-            require_int(name, value)
-        if n_cavs < 1:
-            raise ValueError(f"n_cavs must be at least 1, got {n_cavs}")
-        if n_hdvs < 0:
-            raise ValueError(f"n_hdvs must be non-negative, got {n_hdvs}")
+        # the numbers were checked by the task's check_numbers(self.NUMBERS, ...); what remains relates them
+        for name, speed in (("hdv_depart_speed", hdv_depart_speed), ("cav_depart_speed", cav_depart_speed)):
+            if speed > v_max:
+                raise ValueError(f"{name} must be at most v_max={v_max}, got {speed}")
+        if grid_cells % 2 == 0:
+            raise ValueError(f"grid_cells must be odd, got {grid_cells}")
         if cav_control not in ("agent", "sumo"):
             raise ValueError(f"cav_control must be 'agent' or 'sumo', got {cav_control!r}")
         if cav_safety not in CAV_SAFETY_MODES:
             raise ValueError(f"cav_safety must be one of {sorted(CAV_SAFETY_MODES)}, got {cav_safety!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not supported; supported: {self.metadata['render_modes']}")
-        for name, value in (("step_length", step_length), ("v_max", v_max), ("accel", accel), ("decel", decel),
-                            ("max_episode_steps", max_episode_steps)):
-            if value <= 0:
-                raise ValueError(f"{name} must be positive, got {value}")
-        if depart_window < 0:
-            raise ValueError(f"depart_window must be non-negative, got {depart_window}")
         if isinstance(sumo_args, str):
             raise ValueError(f"sumo_args must be a list of options, not one string: {sumo_args!r}")
         owned = sorted({str(a).split("=", 1)[0] for a in sumo_args} & OWNED_SUMO_OPTIONS)
@@ -182,8 +189,9 @@ class SumoTask(gym.Env):
     def _add_vehicle(self, dep: Departure) -> None:
         raise NotImplementedError
 
-    def _steer(self, i: int, vid: str, lane: int, edge: Any) -> None:
-        """After CAV ``i``'s action was applied: the task's routing (e.g. onto a ramp)."""
+    def _steer(self, i: int, vid: str, lane: int | None, edge: Any) -> None:
+        """After CAV ``i``'s action was applied: the task's routing (e.g. onto a ramp); ``lane`` is SUMO's
+        index of the lane it was on before the action (``None`` inside a junction, where ``edge`` is)."""
 
     def _lane_edge(self, lane_id: str) -> Any:
         """The road edge a lane id belongs to, or ``None`` inside a junction (no lane change there)."""
@@ -191,12 +199,28 @@ class SumoTask(gym.Env):
 
     def _lane_row(self, k: int, vid: str, lane_id: str) -> int | None:
         """The observation row of vehicle slot ``k`` on ``lane_id``, or ``None`` once it is done
-        (the hook then sets its status and removes it from the simulation)."""
+        (the hook then sets its status and removes it from the simulation).
+
+        A row is not SUMO's lane index (the merge task's row 0 is the ramp side), but on every edge the
+        rows of its lanes must be consecutive in SUMO's order (``row = first_row(edge) + lane index``), so
+        that one lane to the left is one row up: the action mask finds a change's neighbours by row."""
         raise NotImplementedError
 
     def _n_lanes_at(self, edge: Any) -> int:
-        """Lanes a CAV may change among on ``edge``."""
+        """Lanes a CAV may change among on ``edge`` (SUMO lane indices ``0 .. n - 1``)."""
         return self.geometry.n_lanes
+
+    def _change_target(self, i: int, lat: int) -> int | None:
+        """SUMO's index of the lane the lateral part ``lat`` takes CAV ``i`` to, or ``None`` where no lane
+        change is made (keep lane; inside a junction; no such lane on the edge). The one place a lateral
+        action becomes a lane: from SUMO's own lane index of the CAV, never from its observation row."""
+        change = LANE_CHANGE[lat]
+        lane_id = self._lane_id[i]
+        edge = self._lane_edge(lane_id)
+        if not change or edge is None:
+            return None
+        target = sumo_lane_index(lane_id) + change
+        return target if 0 <= target < self._n_lanes_at(edge) else None
 
     def _on_arrival(self, i: int) -> None:
         """CAV ``i`` arrived (left SUMO by its route's end) while driving."""
@@ -242,7 +266,11 @@ class SumoTask(gym.Env):
         departures = options.pop("departures", None)
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; known: ['departures']")
-        departures = self._draw_departures() if departures is None else self._check_departures(departures)
+        if departures is None:
+            departures, self._awaited = self._draw_departures(), {}
+        else:  # a hand-made vehicle SUMO cannot insert at its time (its place not free) is said so
+            departures = self._check_departures(departures)
+            self._awaited = {f"{d.kind}{d.index}": d for d in departures}
         self._needs_reset = True
         self.load_scenario(self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))), departures)
 
@@ -342,13 +370,9 @@ class SumoTask(gym.Env):
         can_change = np.zeros((self.n_cavs, N_LAT), bool)
         can_change[:, LAT_KEEP] = True
         for i in np.flatnonzero(self._status == CavStatus.DRIVING):
-            edge = self._lane_edge(self._lane_id[i])
-            if edge is None:
-                continue
-            n_lanes, lane = self._n_lanes_at(edge), int(self._state.lane[i])
             for lat, change in LANE_CHANGE.items():
                 if change:
-                    can_change[i, lat] = 0 <= lane + change < n_lanes
+                    can_change[i, lat] = self._change_target(int(i), lat) is not None
         return action_mask(self._state, self.n_cavs, can_change, self.step_length, self.accel, self.decel,
                            self.network.v_max)
 
@@ -393,26 +417,37 @@ class SumoTask(gym.Env):
 
     # ------------------------------------------------------------------ scenario
     def _check_departures(self, departures) -> list[Departure]:
+        """A hand-made scenario, checked against the env (``Departure`` checked its own numbers)."""
         seen = set()
-        out = []
+        out: list[Departure] = []
         for dep in departures:
             if not isinstance(dep, Departure):
                 raise ValueError(f"departures must be Departure objects, got {dep!r}")
-            limit = {"cav": self.n_cavs, "hdv": self.n_hdvs}.get(dep.kind)
-            if limit is None:
-                raise ValueError(f"Departure.kind must be 'cav' or 'hdv', got {dep.kind!r}")
-            if not 0 <= dep.index < limit:
+            limit = {"cav": self.n_cavs, "hdv": self.n_hdvs}[dep.kind]
+            if not dep.index < limit:
                 raise ValueError(f"{dep.kind} index {dep.index} out of range 0..{limit - 1}")
             if (dep.kind, dep.index) in seen:
                 raise ValueError(f"two departures for {dep.kind}{dep.index}")
-            if dep.time < 0:
-                raise ValueError(f"departure time must be non-negative, got {dep.time}")
+            if dep.speed is not None and dep.speed > self.network.v_max:
+                raise ValueError(f"{dep}: speed must be at most v_max={self.network.v_max}")
             self._check_departure(dep)
+            for other in out:  # SUMO could never insert both: it would delay one (closer ones: see _warn_delayed)
+                if self._overlap(dep, other):
+                    raise ValueError(f"{dep} and {other} overlap: they depart in the same step in one lane less than "
+                                     f"a vehicle length ({VEHICLE_LENGTH:g} m) apart; give one another x or time")
             seen.add((dep.kind, dep.index))
             out.append(dep)
         if not any(dep.kind == "cav" for dep in out):
             raise ValueError("a scenario needs at least one CAV departure")
         return out
+
+    def _overlap(self, a: Departure, b: Departure) -> bool:
+        same_step = round(a.time / self.step_length) == round(b.time / self.step_length)
+        return same_step and a.lane == b.lane and abs(self._front_x(a) - self._front_x(b)) < VEHICLE_LENGTH
+
+    def _front_x(self, dep: Departure) -> float:
+        """Where a departure puts the vehicle's front along the road (default: its back at the road start)."""
+        return dep.x if dep.x is not None else VEHICLE_LENGTH
 
     def _depart_speed(self, dep: Departure) -> float:
         return dep.speed if dep.speed is not None else (
@@ -437,19 +472,19 @@ class SumoTask(gym.Env):
         libsumo = _libsumo()
         state, status, v_max = self._state, self._status, self.network.v_max
         dv = (self.accel * self.step_length, 0.0, -self.decel * self.step_length)
-        lanes, speeds = state.lane.tolist(), state.v.tolist()
+        speeds = state.v.tolist()
         for i, a in enumerate(action):
             if status[i] != CavStatus.DRIVING:
                 continue  # absent CAVs ignore their actions
             vid = self._ids[i]
             lat, lon = split(a)
-            lane = lanes[i]
-            edge = self._lane_edge(self._lane_id[i])
-            target = lane + LANE_CHANGE[lat]
-            if edge is not None and target != lane and 0 <= target < self._n_lanes_at(edge):
+            target = self._change_target(i, lat)
+            if target is not None:
                 libsumo.vehicle.changeLane(vid, target, self.step_length)
             libsumo.vehicle.setSpeed(vid, min(max(speeds[i] + dv[lon], 0.0), v_max))
-            self._steer(i, vid, lane, edge)
+            lane_id = self._lane_id[i]
+            edge = self._lane_edge(lane_id)
+            self._steer(i, vid, sumo_lane_index(lane_id) if edge is not None else None, edge)
 
     def _after_sumo_step(self) -> int:
         """Collisions, arrivals, departures and the bulk state read; returns CAV collisions."""
@@ -472,6 +507,7 @@ class SumoTask(gym.Env):
             if k < C and status[k] == CavStatus.DRIVING:
                 self._on_arrival(k)
         for vid in libsumo.simulation.getDepartedIDList():
+            self._awaited.pop(vid, None)
             SumoSession.subscribe(vid)
             k = slot[vid]
             if k < C:
@@ -481,6 +517,8 @@ class SumoTask(gym.Env):
                     libsumo.vehicle.setLaneChangeMode(vid, lane_change_mode)
                     libsumo.vehicle.setSpeedMode(vid, speed_mode)
 
+        if self._awaited:
+            self._warn_delayed(libsumo.simulation.getTime())
         lane_ids = self._lane_id
         slots, xs, ys, vs, lanes = [], [], [], [], []
         for vid, (pos, speed, lane_id) in SumoSession.read().items():
@@ -503,11 +541,26 @@ class SumoTask(gym.Env):
         state.lane[slots] = lanes
         return n_collisions
 
+    def _warn_delayed(self, now: float) -> None:
+        """Warn once of each hand-made departure SUMO has not inserted a step after its time."""
+        import warnings
+
+        for vid, dep in list(self._awaited.items()):
+            if now > dep.time + self.step_length + 1e-9:
+                del self._awaited[vid]
+                warnings.warn(f"SUMO delayed {vid}'s departure ({dep}): at t={now:g} s it is not on the road yet, its "
+                              "place being taken or too close to another vehicle", RuntimeWarning, stacklevel=2)
+
     def _remove(self, vid: str) -> None:
         """Take a done vehicle out of the simulation (and of the bulk read: SUMO's next step would fail)."""
         libsumo = _libsumo()
         libsumo.vehicle.unsubscribe(vid)
         libsumo.vehicle.remove(vid)
+
+
+def sumo_lane_index(lane_id: str) -> int:
+    """SUMO's index of a lane from its id (``<edge>_<index>``; 0 is the rightmost lane of its edge)."""
+    return int(lane_id.rsplit("_", 1)[1])
 
 
 def _libsumo():
@@ -520,10 +573,4 @@ def cache_folder(network_cache: str | os.PathLike | None) -> Path:
     from gitsr.envs.sumo import default_cache_root
 
     return Path(network_cache) if network_cache is not None else default_cache_root()
-
-
-def check_lengths(**values: float) -> None:
-    for name, value in values.items():
-        if value <= 0:
-            raise ValueError(f"{name} must be positive, got {value}")
 

@@ -142,13 +142,20 @@ def test_two_cavs_steered_into_each_other_collide(make_env):
 
 
 def test_close_but_apart_is_no_collision(make_env):
+    import libsumo
+
     env = make_env(n_cavs=2, n_hdvs=0, cav_exits=(1, 2))
-    # one metre bumper to bumper, same speed: closer than minGap (2.5 m) but no physical contact
-    deps = [Departure("cav", 0, lane=1, x=50.0), Departure("cav", 1, lane=1, x=56.0)]
+    # one metre bumper to bumper, same speed: closer than minGap (2.5 m) but no physical contact. SUMO
+    # would delay a departure that close (the env warns of that), so cav0 is moved there once both drive
+    deps = [Departure("cav", 0, lane=1, x=50.0), Departure("cav", 1, lane=1, x=80.0)]
     env.reset(seed=0, options={"departures": deps})
+    lane = libsumo.vehicle.getLaneID("cav1")
+    libsumo.vehicle.moveTo("cav0", lane, libsumo.vehicle.getLanePosition("cav1") - 6.0)
     for _ in range(5):
         _, _, _, _, info = env.step([KEEP, KEEP])
         assert info["collisions"] == 0
+        gap = libsumo.vehicle.getLanePosition("cav1") - 5.0 - libsumo.vehicle.getLanePosition("cav0")
+        assert libsumo.vehicle.getLaneID("cav0") == lane and 0.5 < gap < 1.5  # SUMO's own positions
 
 
 def test_reward_is_the_weighted_sum_of_its_terms(make_env):
@@ -313,12 +320,12 @@ def test_output_sumo_args_are_passed_through(make_env, tmp_path):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"n_lanes": 2.7}, "n_lanes must be an integer, got 2.7"),
+    ({"n_lanes": 2.7}, "n_lanes must be an integer >= 1, got 2.7"),
     ({"n_cavs": 4.0}, "n_cavs must be an integer"),
     ({"n_hdvs": "10"}, "n_hdvs must be an integer"),
     ({"max_episode_steps": 99.5}, "max_episode_steps must be an integer"),
     ({"grid_cells": True}, "grid_cells must be an integer"),
-    ({"cav_exits": (1, 1.5, 2, 2)}, "cav_exits must be an integer"),
+    ({"cav_exits": (1, 1.5, 2, 2)}, r"cav_exits\[1\] must be an integer >= 1, got 1.5"),
     ({"exits": []}, "at least one off-ramp"),
     ({"sumo_args": "--summary-output x.xml"}, "list of options"),
 ])

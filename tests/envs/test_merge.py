@@ -165,3 +165,42 @@ def test_with_sumo_safety_a_ramp_cav_that_never_merges_still_ends(make_merge_env
     env = make_merge_env(n_hdvs=0, cav_safety="sumo")
     trace, terminated = hand_made(env, lambda t, obs: KEEP)
     assert terminated and trace[-1][2]["cav_status"][0] == CavStatus.LEFT_END
+
+
+def test_a_ramp_cav_placed_on_the_main_road_is_never_paid_a_merge(make_merge_env):
+    # it has no merge to make: before, it was paid R_merge in its first step
+    env = make_merge_env(n_hdvs=0)
+    env.reset(options={"departures": [Departure("cav", 0, lane=2, x=60.0, speed=15.0)]})
+    assert env.n_ramp_cavs >= 1
+    merges, own = [], []
+    for _ in range(100):
+        _, _, terminated, truncated, info = env.step(np.full(4, KEEP))
+        merges.append(info["reward_merge"])
+        own.append(info["cav_reward"][0] - 3 * info["reward_speed"])  # its own reward less its speed term
+        if terminated or truncated:
+            break
+    assert terminated and info["cav_status"][0] == CavStatus.EXITED
+    assert merges == [0.0] * len(merges)
+    np.testing.assert_allclose(own, 0.0, atol=1e-9)
+
+
+def test_overlapping_hand_made_departures_are_refused_and_delayed_ones_said(make_merge_env):
+    env = make_merge_env(n_hdvs=1, n_ramp_hdvs=0)
+    with pytest.raises(ValueError, match="overlap: they depart in the same step in one lane"):
+        env.reset(options={"departures": [Departure("cav", 2, lane=1, x=60.0), Departure("hdv", 0, lane=1, x=62.0)]})
+    with pytest.raises(ValueError, match="overlap"):  # both at the ramp's start
+        env.reset(options={"departures": [Departure("cav", 0, lane=0), Departure("hdv", 0, lane=0)]})
+    # 8 m apart: no overlap, but SUMO delays the slower HDV ahead (the CAV behind could not brake for it in
+    # time): said, not silent
+    with pytest.warns(RuntimeWarning, match=r"SUMO delayed hdv0's departure"):
+        env.reset(options={"departures": [Departure("cav", 2, lane=1, x=50.0), Departure("hdv", 0, lane=1, x=58.0)]})
+        for _ in range(3):
+            env.step(np.full(4, KEEP))
+    # apart in time or lane: accepted, no warning
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        env.reset(options={"departures": [Departure("cav", 2, lane=1, x=60.0), Departure("hdv", 0, lane=2, x=60.0)]})
+        for _ in range(3):
+            env.step(np.full(4, KEEP))

@@ -56,5 +56,5 @@ def test_an_env_error_inside_a_worker_is_raised_with_its_traceback(workers):
 
 
 def test_a_bad_env_argument_fails_at_start():
-    with pytest.raises(EnvWorkerError, match="n_cavs must be at least 1"):
+    with pytest.raises(EnvWorkerError, match="n_cavs must be an integer >= 1"):
         EnvWorkers(gitsr.ENV_ID, {"n_cavs": 0}, n=1)
