@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import sys
@@ -17,6 +19,83 @@ def run_dir(trainer) -> str:
         return trainer.default_root_dir
     version = logger.version if isinstance(logger.version, str) else f"version_{logger.version}"
     return os.path.join(logger.save_dir or trainer.default_root_dir, str(logger.name), version)
+
+
+#: ``ckpt_path`` values Lightning resolves itself (not files)
+LIGHTNING_CKPT_NAMES = ("last", "best", "hpc", "registry")
+
+
+class RunFolders:
+    """The folders a fit's loggers and run config make, told apart from those that were there before.
+
+    Taken before ``trainer.fit`` (when nothing of the run is on disk yet); :meth:`remove_new` then removes,
+    after a fit that failed before its first update, what that fit made: its run folder (``config.yaml``,
+    ``version_N/`` of a CSV logger), its W&B offline run and W&B's links to it, and the parents it had to
+    create (``runs/``) once empty. A folder that existed before (a shared ``runs/``, a resumed run's own
+    folder, another run's) is never touched.
+    """
+
+    def __init__(self, trainer) -> None:
+        self.trainer = trainer
+        self.watched = self._known(trainer)
+        self.existed = {p for p in self.watched if os.path.lexists(p)}
+
+    @staticmethod
+    def _known(trainer) -> list[Path]:
+        """Every folder of the run that can be named before it starts (a fresh W&B id cannot), with its parents."""
+        paths = [Path(run_dir(trainer)), Path(trainer.default_root_dir)]
+        for logger in trainer.loggers:
+            if logger.save_dir is None:
+                continue
+            save = Path(logger.save_dir)
+            paths += [save, save / str(logger.name), save / "wandb"]
+            if getattr(logger, "log_dir", None):  # CSV, TensorBoard: save_dir/name/version_N
+                paths.append(Path(logger.log_dir))
+        out: list[Path] = []
+        for p in paths:
+            p = Path(os.path.abspath(p))
+            out += [q for q in (p, *p.parents) if q not in out]
+        return out
+
+    def _made(self) -> list[Path]:
+        """The run's own folders as they are now (a W&B run's id is known once it was started)."""
+        from lightning.pytorch.loggers import WandbLogger
+
+        made = [Path(run_dir(self.trainer))]
+        for logger in self.trainer.loggers:
+            if getattr(logger, "log_dir", None):
+                made.append(Path(logger.log_dir))
+            if isinstance(logger, WandbLogger) and logger._experiment is not None:
+                made.append(Path(logger._experiment.dir).parent)  # .../wandb/offline-run-<time>-<id>
+        return [Path(os.path.abspath(p)) for p in made]
+
+    def remove_new(self) -> list[Path]:
+        """Remove what the failed fit made (see the class); returns the folders removed."""
+        import shutil
+
+        from lightning.pytorch.loggers import WandbLogger
+
+        for logger in self.trainer.loggers:  # stop W&B writing into its run before that run is removed
+            if isinstance(logger, WandbLogger) and logger._experiment is not None:
+                with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                    logger._experiment.finish(exit_code=1)  # quiet: its "wandb sync <run>" would name a removed run
+        removed = []
+        for folder in self._made():
+            if not folder.is_dir() or folder.is_symlink() or any(e == folder or folder in e.parents
+                                                                  for e in self.existed):
+                continue  # not there, or there before this fit (or holding what was)
+            removed.append(Path(os.path.realpath(folder)))
+            shutil.rmtree(folder)
+        for logger in self.trainer.loggers:  # W&B's latest-run and debug*.log links into a removed run
+            links = Path(os.path.abspath(logger.save_dir or ".")) / "wandb"
+            for link in links.iterdir() if links.is_dir() else ():
+                target = Path(os.path.realpath(link))
+                if link.is_symlink() and any(r == target or r in target.parents for r in removed):
+                    link.unlink()
+        for folder in sorted(set(self.watched) - self.existed, key=lambda p: len(p.parts), reverse=True):
+            if folder.is_dir() and not folder.is_symlink() and not any(folder.iterdir()):
+                folder.rmdir()  # a parent this fit made (runs/, runs/gitsr/), now empty
+        return removed
 
 
 def set_torch_threads(threads: int) -> None:
@@ -43,11 +122,11 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
     import warnings
 
     from lightning.fabric.plugins import CheckpointIO
-    from lightning.pytorch.callbacks import ModelCheckpoint, ProgressBar
+    from lightning.pytorch.callbacks import Callback, ModelCheckpoint, ProgressBar
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
     from gitsr.rl import MADQN, ReplayDataModule
-    from gitsr.rl.checkpoint import AtomicCheckpointIO, EpisodeCheckpoint
+    from gitsr.rl.checkpoint import AtomicCheckpointIO, EpisodeCheckpoint, check_resume, load_checkpoint
     from gitsr.rl.progress import RunProgressBar
 
     # MADQN moves its own batches (one copy for a whole batch): Lightning's note that it does is no news
@@ -65,7 +144,17 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
                              overwrite=True, multifile=self.multifile)
             self.already_saved = True
 
+    class FirstUpdate(Callback):
+        """Notes that the fit made an update: from then on its run folder holds a run, kept when it fails."""
+
+        done = False
+
+        def on_train_batch_end(self, *args, **kwargs) -> None:
+            self.done = True
+
     class GitsrCLI(LightningCLI):
+        first_update = FirstUpdate()
+
         @staticmethod
         def subcommands() -> dict[str, set[str]]:
             # validate/test/predict need loops this RL module does not have: only fit is offered
@@ -81,6 +170,7 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
             if trainer.get("enable_progress_bar") is not False and not any(
                     isinstance(c, ProgressBar) for c in callbacks):
                 kwargs.setdefault("callbacks", list(callbacks)).append(RunProgressBar())  # one bar for the run
+            kwargs.setdefault("callbacks", list(callbacks)).append(self.first_update)
             plugins = trainer.get("plugins") or []
             plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
             if not any(isinstance(p, CheckpointIO) for p in plugins):
@@ -102,8 +192,33 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
                 set_torch_threads(threads)
 
         def before_fit(self) -> None:
-            # the env's arguments and the network's widths, checked before any run folder is made
+            # the env's arguments and the network's widths, and a checkpoint to resume, checked before any
+            # run folder is made
             self.datamodule.check_model(self.model)
+            ckpt_path = self._get(self.config_init, "ckpt_path")
+            if ckpt_path is not None and str(ckpt_path) not in LIGHTNING_CKPT_NAMES:
+                check_resume(ckpt_path, self.model, self.datamodule.env_id)
+
+        def _parse_ckpt_path(self) -> None:
+            # Lightning reads the checkpoint's model hyper-parameters here, before anything else, and
+            # torch.load's errors on a file that is no checkpoint are a traceback (a text file: "KeyError: 105"),
+            # a missing file is skipped: refuse both in one line first
+            ckpt_path = self.config.get(str(self.config.get("subcommand")), {}).get("ckpt_path")
+            if ckpt_path is not None and str(ckpt_path) not in LIGHTNING_CKPT_NAMES:
+                try:
+                    load_checkpoint(ckpt_path)
+                except FileNotFoundError as exc:
+                    raise ValueError(f"ckpt_path: {exc}") from None
+            super()._parse_ckpt_path()
+
+        def fit(self, **kwargs) -> None:
+            folders = RunFolders(self.trainer)
+            try:
+                self.trainer.fit(**kwargs)
+            except Exception:
+                if not self.first_update.done:  # nothing trained: its folders hold no run, only the start of one
+                    folders.remove_new()
+                raise
 
     return GitsrCLI(
         MADQN,
@@ -125,7 +240,8 @@ def _evaluate(args: argparse.Namespace) -> None:
     from gitsr.evaluation import check_output, evaluate
 
     check_output(args.output)
-    result = evaluate(args.policy, args.checkpoint, args.episodes, args.seed, args.env, args.env_kwargs)
+    result = evaluate(args.policy, args.checkpoint, args.episodes, args.seed, args.env,
+                      parse_env_kwargs(args.env_kwargs))
     if not args.per_episode:
         result.pop("per_episode")
     text = json.dumps(result, indent=2)
@@ -139,7 +255,8 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _render(args: argparse.Namespace) -> None:
     from gitsr.evaluation import render_episode
 
-    result = render_episode(args.output, args.policy, args.checkpoint, args.seed, args.env, args.env_kwargs)
+    result = render_episode(args.output, args.policy, args.checkpoint, args.seed, args.env,
+                            parse_env_kwargs(args.env_kwargs))
     if args.wandb:
         from gitsr.evaluation import log_video_to_wandb
 
@@ -174,6 +291,20 @@ def _report(args: argparse.Namespace) -> None:
     print(json.dumps(result, indent=2))
 
 
+def parse_env_kwargs(text: str | None) -> dict | None:
+    """``--env-kwargs``: a JSON object of the env's keyword arguments (``None`` when not given)."""
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--env-kwargs is not JSON ({exc.msg} at character {exc.pos}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object of the env's keyword arguments, e.g. "
+                         f"'{{\"n_hdvs\": 6}}', not {type(value).__name__} {text!r}")
+    return value
+
+
 def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", choices=["random", "sumo", "keep"],
@@ -182,8 +313,8 @@ def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     who.add_argument("--checkpoint", help="a checkpoint of 'gitsr fit': its greedy policy, on its env")
     parser.add_argument("--env", default=None,
                         help="the task's gymnasium id (default gitsr/HighwayOffRamp-v0; a checkpoint: its own)")
-    parser.add_argument("--env-kwargs", type=json.loads, default=None, metavar="JSON",
-                        help='the env\'s arguments as JSON, e.g. \'{"n_hdvs": 6}\'')
+    parser.add_argument("--env-kwargs", default=None, metavar="JSON",  # parsed by parse_env_kwargs: one-line errors
+                        help='the env\'s arguments as a JSON object, e.g. \'{"n_hdvs": 6}\'')
     parser.add_argument("--torch-threads", type=int, default=1,
                         help="torch threads for the policy's forward passes (default 1; 0: torch's own choice)")
 
@@ -213,7 +344,7 @@ def _fit(argv: list[str] | None) -> None:
         sys.argv[1:] = resolve_recipe_args(sys.argv[1:])
     try:
         lightning_cli(argv)
-    except ValueError as exc:
+    except (ValueError, RuntimeError, FileNotFoundError) as exc:  # as main() for the other commands
         print(f"gitsr fit: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
 

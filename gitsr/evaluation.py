@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any, Callable, Iterable, NamedTuple
 
 import numpy as np
@@ -98,6 +99,7 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
     loading it runs no code from the file.
     """
     import gitsr
+    from gitsr.rl.data import check_env_args
 
     if (policy is None) == (checkpoint is None):
         raise ValueError("give either a reference policy or a checkpoint")
@@ -109,10 +111,14 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
         if env_id is not None and env_id != trained_on:
             raise ValueError(f"{checkpoint} was trained on {trained_on}, not {env_id}; its greedy policy runs on the "
                              "env it was trained on")
-        return ResolvedPolicy(f"checkpoint:{checkpoint}", trained_on,
-                              {**dict(data.get("env_kwargs") or {}), **dict(env_kwargs or {})},
+        check_env_args(trained_on, {} if env_kwargs is None else env_kwargs)
+        env_kwargs = {**dict(data.get("env_kwargs") or {}), **(env_kwargs or {})}
+        _check_network_fits(checkpoint, module, trained_on, env_kwargs)
+        return ResolvedPolicy(f"checkpoint:{checkpoint}", trained_on, env_kwargs,
                               lambda n_cavs, seed: GreedyPolicy(module))
-    env_id, env_kwargs = env_id or gitsr.ENV_ID, dict(env_kwargs or {})
+    env_id = env_id or gitsr.ENV_ID
+    check_env_args(env_id, {} if env_kwargs is None else env_kwargs)
+    env_kwargs = dict(env_kwargs or {})
     if policy == "random":
         return ResolvedPolicy("random", env_id, env_kwargs, lambda n_cavs, seed: RandomPolicy(n_cavs, seed))
     if policy == "sumo":
@@ -123,8 +129,32 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
     raise ValueError(f"unknown reference policy {policy!r}; choose one of {list(REFERENCE_POLICIES)}")
 
 
+def _check_network_fits(checkpoint: str, module, env_id: str, env_kwargs: dict[str, Any]) -> None:
+    """Refuse env arguments whose observations the checkpoint's network cannot read (other widths, missing
+    keys), with :meth:`gitsr.rl.ReplayDataModule.check_model`, the check ``gitsr fit`` makes before training."""
+    import json
+
+    from gitsr.rl.data import ReplayDataModule
+
+    dm = ReplayDataModule(env_id, env_kwargs)
+    try:
+        dm.make_env()  # the env's own refusal of its arguments comes as it is
+        try:
+            dm.check_model(module)
+        except ValueError as exc:
+            raise ValueError(f"{checkpoint}'s network does not fit {env_id} with env arguments "
+                             f"{json.dumps(env_kwargs, default=str)}: {exc}") from None
+    finally:
+        dm.teardown("evaluate")
+
+
 def check_output(output: str | None) -> None:
-    """Refuse, before any work, an output path that cannot be written (a folder, an unwritable place)."""
+    """Refuse, before any work, an output path that cannot be written (a folder, an unwritable place).
+
+    Nothing is created here: writability is tried in the nearest folder that exists, so a command
+    that fails later leaves no new folder behind; the output's folders are made when it is written.
+    """
+    import errno
     import tempfile
     from pathlib import Path
 
@@ -133,9 +163,13 @@ def check_output(output: str | None) -> None:
     path = Path(output)
     if path.is_dir():
         raise ValueError(f"the output {output!r} is a directory; give a file path")
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tempfile.TemporaryFile(dir=path.parent).close()
+        if not folder.is_dir():  # a file where a folder of the path should be
+            raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR))
+        tempfile.TemporaryFile(dir=folder).close()
         if path.exists():
             with open(path, "ab"):
                 pass
@@ -193,13 +227,16 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
 
     import gymnasium as gym
 
-    check_output(output)
+    check_output(output)  # makes no folder: a refused format below leaves none
     if Path(output).suffix.lower() not in VIDEO_FORMATS:
         raise ValueError(f"render writes {' or '.join(VIDEO_FORMATS)} videos: give an output path ending in one, "
                          f"not {output!r}")
     _check_seeds(seed, 1)
+    if isinstance(env_kwargs, dict) and "render_mode" in env_kwargs:
+        raise ValueError(f"render sets the env's render_mode itself ('rgb_array': the video's frames); leave it out "
+                         f"of the env arguments (got render_mode={env_kwargs['render_mode']!r})")
     name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
-    env = gym.make(env_id, **env_kwargs, render_mode="rgb_array")
+    env = gym.make(env_id, **{**env_kwargs, "render_mode": "rgb_array"})  # over a checkpoint's own, if it has one
     try:
         act = make_policy(_n_cavs(env), seed)
         obs, _ = env.reset(seed=seed)

@@ -74,3 +74,47 @@ def test_a_crafted_checkpoint_runs_no_code(tmp_path):
 def test_only_working_subcommands_are_offered(command):
     proc = gitsr(command)
     assert proc.returncode == 2 and "invalid choice" in proc.stderr and "'fit'" in proc.stderr
+
+
+def main_error(capsys, *args):
+    """``gitsr <args>`` run in this process (for refusals made before any env exists): its one-line error."""
+    from gitsr.cli import main
+
+    with pytest.raises(SystemExit) as done:
+        main([*args, "--torch-threads", "0"])
+    err = capsys.readouterr().err
+    assert done.value.code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("command", ["evaluate", "render"])
+@pytest.mark.parametrize("args, message", [
+    (["--env", "gitsr/Nope-v0"], "unknown env id 'gitsr/Nope-v0'; the gitsr tasks are: gitsr/HighwayOffRamp-v0, "
+                                 "gitsr/HighwayMerge-v0"),
+    (["--env", "gitsr/HighwayOfframp-v0"], "(did you mean gitsr/HighwayOffRamp-v0?)"),
+    (["--env", "CartPole-v1"], "CartPole-v1 is a gymnasium env but not a gitsr task; the tasks are: "
+                               "gitsr/HighwayOffRamp-v0, gitsr/HighwayMerge-v0"),
+    (["--env-kwargs", "[1, 2]"], "--env-kwargs must be a JSON object of the env's keyword arguments"),
+    (["--env-kwargs", "5"], "--env-kwargs must be a JSON object of the env's keyword arguments"),
+    (["--env-kwargs", "not json"], "--env-kwargs is not JSON"),
+    (["--env-kwargs", '{"n_hdv": 6}'], "gitsr/HighwayOffRamp-v0 (HighwayOffRampEnv) takes no argument 'n_hdv' "
+                                      "(did you mean 'n_hdvs'?)"),
+    (["--env", "gitsr/HighwayMerge-v0", "--env-kwargs", '{"exits": [1]}'], "takes no argument 'exits'"),
+])
+def test_a_bad_env_or_env_argument_is_one_line_before_any_env(command, args, message, capsys, tmp_path):
+    output = tmp_path / "new" / ("x.gif" if command == "render" else "x.json")
+    err = main_error(capsys, command, "--policy", "keep", *args, "--output", str(output))
+    assert err.startswith(f"gitsr {command}: error: ") and message in err
+    assert list(tmp_path.iterdir()) == []  # the output's folder is made only once there is something to write
+
+
+def test_render_refuses_a_render_mode_of_its_own(capsys):
+    for mode in ("human", "rgb_array"):
+        err = main_error(capsys, "render", "--policy", "keep", "--env-kwargs", json.dumps({"render_mode": mode}))
+        assert err.startswith("gitsr render: error: render sets the env's render_mode itself") and repr(mode) in err
+
+
+def test_a_refused_video_format_leaves_no_folder(capsys, tmp_path):
+    err = main_error(capsys, "render", "--policy", "keep", "--output", str(tmp_path / "newdir" / "x.png"))
+    assert "render writes .gif or .mp4 videos" in err
+    assert not (tmp_path / "newdir").exists()

@@ -12,7 +12,8 @@ import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.pytorch.callbacks import ModelCheckpoint
 
-__all__ = ["AtomicCheckpointIO", "EpisodeCheckpoint", "load_checkpoint", "load_module", "NotACheckpointError"]
+__all__ = ["AtomicCheckpointIO", "EpisodeCheckpoint", "load_checkpoint", "load_module", "check_resume",
+           "NotACheckpointError"]
 
 
 class NotACheckpointError(ValueError):
@@ -96,8 +97,13 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | Callable | None
     except (pickle.UnpicklingError, EOFError, zipfile.BadZipFile, RuntimeError, ValueError, TypeError,
             AttributeError, ImportError, IndexError, KeyError, UnicodeDecodeError) as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        if isinstance(exc, pickle.UnpicklingError) and "weights_only" in str(exc):
+        if isinstance(exc, pickle.UnpicklingError) and "Unsupported global" in str(exc):
             reason = "it holds objects other than tensors and plain values, which are not loaded (weights_only)"
+        elif isinstance(exc, (pickle.UnpicklingError, KeyError, IndexError, EOFError, UnicodeDecodeError)):
+            # the unpickler met bytes no pickle has (a text file: torch names an opcode, or fails on a lookup)
+            plain = isinstance(exc, pickle.UnpicklingError) or reason == type(exc).__name__  # no more to say
+            detail = "" if plain else f" ({type(exc).__name__}: {reason})"
+            reason = "it is empty" if path.stat().st_size == 0 else f"it is not a file torch.save wrote{detail}"
         raise NotACheckpointError(f"{path} is not a gitsr checkpoint: {reason[:300]}") from None
     hparams = data.get("hyper_parameters") if isinstance(data, dict) else None
     if not isinstance(hparams, dict) or "q_network" not in hparams or "state_dict" not in data:
@@ -120,6 +126,38 @@ def load_module(path: str | os.PathLike, map_location: str = "cpu"):
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise NotACheckpointError(f"{path}: its model could not be rebuilt: {reason[:300]}") from None
     return module, dict(data.get("datamodule_hyper_parameters") or {})
+
+
+def check_resume(path: str | os.PathLike, module: torch.nn.Module, env_id: str) -> None:
+    """Refuse, before training starts, a checkpoint that ``module`` (built, its lazy layers given their widths by
+    :meth:`gitsr.rl.ReplayDataModule.check_model`) cannot resume on ``env_id``: a missing file or one that is
+    not a checkpoint (:func:`load_checkpoint`), one trained on another task, or one whose network has other
+    parameters or widths. Each is a one-line :class:`ValueError`, where Lightning would fail after the run's
+    folders are made, with a traceback (or a long list of mismatched tensors).
+    """
+    try:
+        data = load_checkpoint(path)
+    except FileNotFoundError as exc:
+        raise ValueError(f"ckpt_path: {exc}") from None
+    trained = dict(data.get("datamodule_hyper_parameters") or {})
+    trained_on = trained.get("env_id")
+    if trained_on is not None and trained_on != env_id:
+        raise ValueError(f"{path} was trained on {trained_on}, and this run's env is {env_id}: a run resumes on its "
+                         "own task (to start a run on another task from its weights, use gitsr.rl.InitFromCheckpoint)")
+    theirs, ours = data["state_dict"], module.state_dict()
+    missing, extra = [k for k in ours if k not in theirs], [k for k in theirs if k not in ours]
+    if missing or extra:
+        raise ValueError(f"{path} holds another network than this run's ({len(missing)} of this run's parameters "
+                         f"are not in it, e.g. {(missing or ['-'])[0]}; {len(extra)} of its are not in this run's, "
+                         f"e.g. {(extra or ['-'])[0]}): resume with the recipe it was trained with")
+    differ = [(k, tuple(theirs[k].shape), tuple(v.shape)) for k, v in ours.items()
+              if not torch.nn.parameter.is_lazy(v) and tuple(theirs[k].shape) != tuple(v.shape)]
+    if differ:
+        name, was, now = differ[0]
+        more = f" (and {len(differ) - 1} more)" if len(differ) > 1 else ""
+        raise ValueError(f"{path}'s network has other widths than this run's: {name} is {was} in the checkpoint and "
+                         f"{now} here{more}; resume with the env arguments it was trained with: "
+                         f"data.env_kwargs={dict(trained.get('env_kwargs') or {})}")
 
 
 class EpisodeCheckpoint(ModelCheckpoint):

@@ -14,10 +14,47 @@ from gitsr.rl.nstep import NStepWindow
 from gitsr.rl.prioritized import PrioritizedReplayBuffer
 from gitsr.rl.replay import ReplayBuffer
 
-__all__ = ["ReplayDataModule", "EpisodeStream", "TRAIN_SEED_OFFSET"]
+__all__ = ["ReplayDataModule", "EpisodeStream", "TRAIN_SEED_OFFSET", "check_env_args"]
 
 # training episodes are seeded from [2**30, 2**31): evaluation seeds below 2**30 never repeat one
 TRAIN_SEED_OFFSET = 2**30
+
+
+def check_env_args(env_id: str, env_kwargs: Any) -> None:
+    """Refuse, in one line and before any env is made, an id that is no gitsr task (``gitsr.envs.TASKS``),
+    env arguments that are not a mapping of keywords, or a keyword the task's constructor does not take
+    (with the closest one it does take). The values themselves are the env's to check."""
+    import difflib
+    import importlib
+    import inspect
+
+    from gitsr.envs import TASKS
+
+    tasks = ", ".join(TASKS)
+    if env_id not in TASKS:
+        if env_id in gym.registry:  # e.g. CartPole-v1: no CAVs, no metrics to train or evaluate on
+            raise ValueError(f"{env_id} is a gymnasium env but not a gitsr task; the tasks are: {tasks}")
+        close = difflib.get_close_matches(str(env_id), list(TASKS), n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        raise ValueError(f"unknown env id {env_id!r}{hint}; the gitsr tasks are: {tasks}")
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"the env arguments must be an object of keyword arguments, e.g. {{\"n_hdvs\": 6}}, "
+                         f"not {type(env_kwargs).__name__} {env_kwargs!r}")
+    module, _, name = TASKS[env_id].partition(":")
+    params = inspect.signature(getattr(importlib.import_module(module), name)).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return  # takes any keyword: its own constructor checks them
+    known = [k for k, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    for key in env_kwargs:
+        if key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else f"; it takes {', '.join(known)}"
+            raise ValueError(f"{env_id} ({name}) takes no argument {key!r}{hint}")
+
+
+def _widths(space: Any, keys: tuple[str, ...]) -> str:
+    """``"agent_grid (4, 3, 51), ..."``: the shapes of the observation keys a network reads."""
+    return ", ".join(f"{k} {tuple(space[k].shape)}" for k in keys)
 
 
 class EpisodeStream(IterableDataset):
@@ -132,7 +169,7 @@ class ReplayDataModule(L.LightningDataModule):
             stepped together and acted for in one batched forward; updates per env step, the
             epsilon schedule and the episode seeds are as with one env, and a run is
             reproducible for a given ``num_envs``. A worker that dies is restarted (with a
-            warning); its episode is lost.
+            warning); its episode is lost. At most :data:`gitsr.rl.workers.MAX_ENVS_PER_CPU` per CPU core.
         n_step: steps per return (default ``1``). With more, each stored transition carries
             ``r_t + gamma r_{t+1} + ... + gamma^{m-1} r_{t+m-1}`` and ``gamma^m`` (``m = n_step``, fewer
             at an episode's end; :class:`gitsr.rl.nstep.NStepWindow`), with ``gamma`` the model's.
@@ -159,6 +196,10 @@ class ReplayDataModule(L.LightningDataModule):
                             ("n_step", n_step)):
             if value < 1:
                 raise ValueError(f"{name} must be at least 1, got {value}")
+        if num_envs > 1:
+            from gitsr.rl.workers import check_num_envs
+
+            check_num_envs(num_envs)  # here, before any run folder or worker process is made
         if prioritized and not (alpha >= 0 and 0 <= beta_start <= 1 and beta_steps >= 1):
             raise ValueError(f"prioritized replay needs alpha >= 0, 0 <= beta_start <= 1 and beta_steps >= 1, got "
                              f"{alpha}, {beta_start}, {beta_steps}")
@@ -209,6 +250,7 @@ class ReplayDataModule(L.LightningDataModule):
         if self.env is None:
             import gitsr  # noqa: F401  (registers the env id)
 
+            check_env_args(self.env_id, self.env_kwargs)  # an unknown id or keyword: one line, not gym's TypeError
             self.env = gym.make(self.env_id, **self.env_kwargs)
         return self.env
 
@@ -232,7 +274,11 @@ class ReplayDataModule(L.LightningDataModule):
                              f"(it has {sorted(space.spaces)})")
         obs = {k: torch.zeros((1, *space[k].shape), dtype=torch.from_numpy(np.zeros(0, space[k].dtype)).dtype)
                for k in module.obs_keys}
-        module.materialize(obs)
+        try:
+            module.materialize(obs)
+        except AssertionError as exc:  # torch's lazy layers: weights loaded from a checkpoint of other widths
+            raise ValueError(f"the network's input widths differ from those of the env's observations "
+                             f"({_widths(space, module.obs_keys)}): {exc}") from None
 
     def setup(self, stage: str) -> None:
         self.check_model(self.module)  # also when built in Python, not by gitsr fit

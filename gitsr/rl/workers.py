@@ -4,18 +4,50 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
 import traceback
 from typing import Any
 
 import numpy as np
 
-__all__ = ["EnvWorkers", "EnvWorkerError"]
+__all__ = ["EnvWorkers", "EnvWorkerError", "MAX_ENVS_PER_CPU", "check_num_envs"]
 
 log = logging.getLogger(__name__)
 
+#: At most this many env workers per CPU core. The envs are stepped in lockstep and each worker is busy with
+#: its SUMO step most of the time, so beyond a few per core they only queue for the CPU; each is also a
+#: process of its own (about 600 MiB resident, measured: Python, gymnasium, torch, SUMO), so thousands
+#: would exhaust memory long before they sped anything up.
+MAX_ENVS_PER_CPU = 4
+
+
+def _cpus() -> int:
+    """CPU cores this process may run on (its affinity, which a container may limit, else the machine's)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
+def check_num_envs(n: int) -> None:
+    """Refuse more env workers than :data:`MAX_ENVS_PER_CPU` per CPU core, before any is started."""
+    cpus = _cpus()
+    if n > MAX_ENVS_PER_CPU * cpus:
+        raise ValueError(f"num_envs={n} is more envs than this machine can run: at most {MAX_ENVS_PER_CPU} per CPU "
+                         f"core ({MAX_ENVS_PER_CPU * cpus} on its {cpus}), since each is a worker process with its "
+                         "own SUMO (about 600 MiB) and more than that only wait for the CPU")
+
 
 class EnvWorkerError(RuntimeError):
-    """An env raised inside its worker (the worker's traceback is in the message)."""
+    """An env raised inside its worker (the worker's traceback is in the message), or a worker kept dying."""
+
+
+class _WorkerDied(Exception):
+    """Worker gone (exit, kill, closed pipe) or silent past the timeout; ``why`` says which."""
+
+    def __init__(self, why: str) -> None:
+        super().__init__(why)
+        self.why = why
 
 
 def _serve(conn, env_id: str, env_kwargs: dict) -> None:
@@ -60,9 +92,10 @@ class EnvWorkers:
     Workers are started with ``spawn`` (a fresh interpreter: no forked torch thread pools, no
     inherited libsumo state). An exception inside an env is raised here as
     :class:`EnvWorkerError` with the worker's traceback. A worker that dies (a SUMO crash, a
-    kill) or stops answering for ``timeout`` seconds is restarted with a warning, up to
-    ``max_restarts`` times in all; its episode is lost and a fresh one must be started with
-    :meth:`reset`.
+    kill) or stops answering for ``timeout`` seconds, while starting or later, is restarted with a
+    warning, up to ``max_restarts`` times in all (then :class:`EnvWorkerError`); its episode is lost
+    and a fresh one must be started with :meth:`reset`. More than :data:`MAX_ENVS_PER_CPU` workers
+    per CPU core are refused (:class:`ValueError`) before any is started.
 
     Args:
         env_id: a registered gymnasium id.
@@ -76,6 +109,7 @@ class EnvWorkers:
                  max_restarts: int = 10) -> None:
         if n < 1:
             raise ValueError(f"n must be at least 1, got {n}")
+        check_num_envs(n)
         self.env_id, self.env_kwargs, self.n = env_id, dict(env_kwargs), n
         self.timeout, self.max_restarts, self.restarts = timeout, max_restarts, 0
         self._ctx = mp.get_context("spawn")
@@ -85,7 +119,7 @@ class EnvWorkers:
             for i in range(n):
                 self._start(i)
             for i in range(n):
-                self._receive(i, restart=False)
+                self._wait_ready(i)
         except BaseException:
             self.close()
             raise
@@ -102,8 +136,8 @@ class EnvWorkers:
     def pids(self) -> list[int]:
         return [p.pid for p in self._procs]
 
-    def _receive(self, i: int, restart: bool = True):
-        """The answer of worker ``i``; ``None`` if it died (then restarted when ``restart``)."""
+    def _answer(self, i: int):
+        """The answer of worker ``i``; raises :class:`_WorkerDied` if it is gone or silent."""
         conn, proc = self._conns[i], self._procs[i]
         try:
             if not conn.poll(self.timeout):
@@ -111,29 +145,48 @@ class EnvWorkers:
             status, payload = conn.recv()
         except (EOFError, OSError, TimeoutError) as exc:
             proc.join(timeout=1)
-            why = f"exit code {proc.exitcode}" if proc.exitcode is not None else str(exc)
-            if not restart:
-                raise EnvWorkerError(f"env worker {i} ({self.env_id}) failed to start: {why}") from None
-            self._restart(i, why)
-            return None
+            raise _WorkerDied(f"exit code {proc.exitcode}" if proc.exitcode is not None else str(exc)) from None
         if status == "error":
             raise EnvWorkerError(f"env worker {i} ({self.env_id}) raised:\n{payload}")
         return payload
 
-    def _restart(self, i: int, why: str) -> None:
+    def _receive(self, i: int):
+        """The answer of worker ``i``; ``None`` if it died (it is then restarted)."""
+        try:
+            return self._answer(i)
+        except _WorkerDied as died:
+            self._restart(i, died.why)
+            return None
+
+    def _wait_ready(self, i: int) -> None:
+        """Until worker ``i`` has built its env. One that dies first is replaced as one that dies later is,
+        within the same ``max_restarts``; an env that refuses its arguments raises at once (no retry)."""
+        while True:
+            try:
+                self._answer(i)
+                return
+            except _WorkerDied as died:
+                self._replace(i, died.why, starting=True)
+
+    def _replace(self, i: int, why: str, starting: bool = False) -> None:
+        """Count a restart (:class:`EnvWorkerError` once ``max_restarts`` are used up) and start worker ``i`` anew."""
         self.restarts += 1
+        what = "died while starting" if starting else "died"
         if self.restarts > self.max_restarts:
-            raise EnvWorkerError(f"env worker {i} ({self.env_id}) died ({why}); {self.max_restarts} restarts "
+            raise EnvWorkerError(f"env worker {i} ({self.env_id}) {what} ({why}); {self.max_restarts} restarts "
                                  "used up, giving up")
-        log.warning("env worker %d (%s) died (%s): restarting it (restart %d of %d); its episode is lost",
-                    i, self.env_id, why, self.restarts, self.max_restarts)
+        log.warning("env worker %d (%s) %s (%s): restarting it (restart %d of %d)%s", i, self.env_id, what, why,
+                    self.restarts, self.max_restarts, "" if starting else "; its episode is lost")
         proc = self._procs[i]
         if proc.is_alive():
             proc.kill()
         proc.join(timeout=5)
         self._conns[i].close()
         self._start(i)
-        self._receive(i, restart=False)
+
+    def _restart(self, i: int, why: str) -> None:
+        self._replace(i, why)
+        self._wait_ready(i)
 
     def reset(self, i: int, seed: int) -> tuple[dict[str, np.ndarray], dict]:
         """Start a new episode on worker ``i`` (restarting it first if it has died)."""

@@ -113,6 +113,9 @@ def test_what_is_not_a_checkpoint_is_named_in_one_line(tmp_path, kind):
         load_checkpoint(path)
     assert "\n" not in str(err.value)
     assert not marker.exists()  # the crafted pickle ran nothing
+    assert {"text": "it is not a file torch.save wrote", "empty": "it is empty",
+            "list": "it holds no MADQN model", "zip-without-model": "it holds no MADQN model",
+            "exploit": "it holds objects other than tensors and plain values"}[kind] in str(err.value)
 
 
 def test_a_missing_checkpoint_is_named(tmp_path):
@@ -143,3 +146,32 @@ def test_episode_checkpoint_cadence_includes_the_last_episode(tmp_path):
     assert [e + 1 for e, _ in saved] == [3, 6, 7] and {p for _, p in saved} == {str(tmp_path / "last.ckpt")}
     with pytest.raises(ValueError, match="every_n_episodes"):
         EpisodeCheckpoint(every_n_episodes=0)
+
+
+def _resumable(path, state_dict, env_id="gitsr/HighwayOffRamp-v0"):
+    torch.save({"state_dict": state_dict, "hyper_parameters": {"q_network": {}},
+                "datamodule_hyper_parameters": {"env_id": env_id, "env_kwargs": {"n_lanes": 3}}}, path)
+    return path
+
+
+def test_check_resume_names_what_this_run_cannot_resume(tmp_path):
+    from gitsr.rl.checkpoint import check_resume
+
+    run = torch.nn.Sequential(torch.nn.Linear(4, 2))  # this run's network: 0.weight (2, 4)
+    fits = _resumable(tmp_path / "fits.ckpt", run.state_dict())
+    check_resume(fits, run, "gitsr/HighwayOffRamp-v0")
+    cases = [
+        (tmp_path / "missing.ckpt", "gitsr/HighwayOffRamp-v0", "ckpt_path: no checkpoint at"),
+        (tmp_path / "fits.ckpt", "gitsr/HighwayMerge-v0", "was trained on gitsr/HighwayOffRamp-v0, and this run's env "
+                                                          "is gitsr/HighwayMerge-v0: a run resumes on its own task"),
+        (_resumable(tmp_path / "wide.ckpt", torch.nn.Sequential(torch.nn.Linear(6, 2)).state_dict()),
+         "gitsr/HighwayOffRamp-v0", "network has other widths than this run's: 0.weight is (2, 6) in the checkpoint "
+                                    "and (2, 4) here; resume with the env arguments it was trained with: "
+                                    "data.env_kwargs={'n_lanes': 3}"),
+        (_resumable(tmp_path / "other.ckpt", {"w": torch.zeros(1)}), "gitsr/HighwayOffRamp-v0",
+         "holds another network than this run's (2 of this run's parameters are not in it, e.g. 0.weight; 1 of its"),
+    ]
+    for path, env_id, message in cases:
+        with pytest.raises(ValueError) as err:
+            check_resume(path, run, env_id)
+        assert message in str(err.value) and "\n" not in str(err.value)
