@@ -342,9 +342,12 @@ def _fit(argv: list[str] | None) -> None:
     """``gitsr fit``: LightningCLI, with a bad value's one-line message instead of a traceback."""
     if argv is None:  # LightningCLI reads sys.argv itself: resolve recipe names there
         sys.argv[1:] = resolve_recipe_args(sys.argv[1:])
+    from gitsr.envs.sumo import SumoError
+    from gitsr.rl.workers import EnvWorkerError
+
     try:
         lightning_cli(argv)
-    except (ValueError, RuntimeError, FileNotFoundError) as exc:  # as main() for the other commands
+    except (ValueError, FileNotFoundError, SumoError, EnvWorkerError) as exc:  # bad input; other errors keep their traceback
         print(f"gitsr fit: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
 

@@ -99,7 +99,7 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
     loading it runs no code from the file.
     """
     import gitsr
-    from gitsr.rl.data import check_env_args
+    from gitsr.envs import check_env_args
 
     if (policy is None) == (checkpoint is None):
         raise ValueError("give either a reference policy or a checkpoint")
@@ -201,11 +201,11 @@ def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes:
     are seeded from ``[2**30, 2**31)``, so evaluation never replays one. The random policy draws
     from its own generator seeded with ``seed``: the same arguments give the same figures.
     """
-    import gymnasium as gym
+    from gitsr.envs import make
 
     _check_seeds(seed, episodes)
     name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
-    env = gym.make(env_id, **env_kwargs)
+    env = make(env_id, **env_kwargs)
     try:
         act = make_policy(_n_cavs(env), seed)
         per_episode = run_episodes(env, act, range(seed, seed + episodes))
@@ -225,7 +225,7 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
     """
     from pathlib import Path
 
-    import gymnasium as gym
+    from gitsr.envs import make
 
     check_output(output)  # makes no folder: a refused format below leaves none
     if Path(output).suffix.lower() not in VIDEO_FORMATS:
@@ -236,7 +236,7 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
         raise ValueError(f"render sets the env's render_mode itself ('rgb_array': the video's frames); leave it out "
                          f"of the env arguments (got render_mode={env_kwargs['render_mode']!r})")
     name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
-    env = gym.make(env_id, **{**env_kwargs, "render_mode": "rgb_array"})  # over a checkpoint's own, if it has one
+    env = make(env_id, **{**env_kwargs, "render_mode": "rgb_array"})  # over a checkpoint's own, if it has one
     try:
         act = make_policy(_n_cavs(env), seed)
         obs, _ = env.reset(seed=seed)

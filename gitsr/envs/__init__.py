@@ -7,6 +7,8 @@ env machinery; ``TASKS`` lists their gymnasium ids and where each is defined.
 
 from __future__ import annotations
 
+from typing import Any
+
 ENV_ID = "gitsr/HighwayOffRamp-v0"
 MERGE_ENV_ID = "gitsr/HighwayMerge-v0"
 
@@ -16,7 +18,8 @@ TASKS = {
     MERGE_ENV_ID: "gitsr.envs.highway_merge:HighwayMergeEnv",
 }
 
-__all__ = ["ENV_ID", "MERGE_ENV_ID", "TASKS", "HighwayOffRampEnv", "HighwayMergeEnv", "Departure", "CavStatus",
+__all__ = ["ENV_ID", "MERGE_ENV_ID", "TASKS", "make", "task_class", "check_env_args",
+           "HighwayOffRampEnv", "HighwayMergeEnv", "Departure", "CavStatus",
            "CavParallelEnv", "HighwayOffRampParallelEnv", "register_envs"]
 
 
@@ -30,6 +33,55 @@ def register_envs() -> None:
             # env checker either: after one failed first reset (e.g. refused while another env owns libsumo)
             # it fails every later step with a TypeError. The tests run gymnasium's full check_env instead.
             gymnasium.register(id=env_id, entry_point=entry_point, disable_env_checker=True)
+
+
+def task_class(env_id: str) -> type:
+    """The class of the task ``env_id`` (``ValueError``, with the close match and the known ids, for another id)."""
+    import difflib
+    import importlib
+
+    tasks = ", ".join(TASKS)
+    if env_id not in TASKS:
+        import gymnasium
+
+        if env_id in gymnasium.registry:  # e.g. CartPole-v1: no CAVs, no metrics to train or evaluate on
+            raise ValueError(f"{env_id} is a gymnasium env but not a gitsr task; the tasks are: {tasks}")
+        close = difflib.get_close_matches(str(env_id), list(TASKS), n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        raise ValueError(f"unknown env id {env_id!r}{hint}; the gitsr tasks are: {tasks}")
+    module, _, name = TASKS[env_id].partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def check_env_args(env_id: str, env_kwargs: Any) -> None:
+    """Refuse, in one line and before any env is made, an id that is no gitsr task, env arguments that are
+    not a mapping of keywords, or a keyword the task's constructor does not take (with the closest one it
+    does take). The values themselves are the task's to check, in its constructor."""
+    import difflib
+    import inspect
+
+    cls = task_class(env_id)
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"the env arguments must be an object of keyword arguments, e.g. {{\"n_hdvs\": 6}}, "
+                         f"not {type(env_kwargs).__name__} {env_kwargs!r}")
+    params = inspect.signature(cls).parameters
+    known = [k for k, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    for key in env_kwargs:
+        if key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else f"; it takes {', '.join(known)}"
+            raise ValueError(f"{env_id} ({cls.__name__}) takes no argument {key!r}{hint}")
+
+
+def make(env_id: str, **env_kwargs: Any) -> Any:
+    """The task ``env_id`` built with ``env_kwargs``, checked first (:func:`check_env_args`).
+
+    Every keyword goes to the task. ``gymnasium.make`` would take ``max_episode_steps`` (and
+    ``autoreset``, ``disable_env_checker``) for wrappers of its own: a ``TimeLimit`` that truncates the
+    episode without the task's ``info["metrics"]``, while the task never sees the limit.
+    """
+    check_env_args(env_id, env_kwargs)
+    return task_class(env_id)(**env_kwargs)
 
 
 def __getattr__(name: str):

@@ -12,8 +12,12 @@ from typing import Any, Callable, ClassVar, Sequence
 
 from gitsr.envs.arguments import Number, check_numbers
 
-__all__ = ["SumoSession", "Departure", "sumo_home", "netconvert", "write_plain_xml", "cached_build",
+__all__ = ["SumoError", "SumoSession", "Departure", "sumo_home", "netconvert", "write_plain_xml", "cached_build",
            "default_cache_root", "STATE_VARS"]
+
+
+class SumoError(RuntimeError):
+    """SUMO or netconvert refused or failed (its own reason in the message, or on stderr)."""
 
 
 def sumo_home() -> str:
@@ -83,7 +87,7 @@ class SumoSession:
                 except Exception:
                     pass
                 cls._running = False
-            raise RuntimeError(f"SUMO failed to load the scenario (its own message is on stderr): {exc}") from exc
+            raise SumoError(f"SUMO failed to load the scenario (its own message is on stderr): {exc}") from exc
 
     @classmethod
     def release(cls, env) -> None:
@@ -171,9 +175,9 @@ def netconvert(directory: Path, extra: Sequence[str] = ()) -> Path:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60,
                               env={**os.environ, "SUMO_HOME": home})
     except (OSError, subprocess.TimeoutExpired) as exc:
-        raise RuntimeError(f"netconvert could not run ({binary}): {exc}") from exc
+        raise SumoError(f"netconvert could not run ({binary}): {exc}") from exc
     if proc.returncode != 0:
-        raise RuntimeError(f"netconvert failed with exit code {proc.returncode}:\n{proc.stderr.strip()}")
+        raise SumoError(f"netconvert failed with exit code {proc.returncode}:\n{proc.stderr.strip()}")
     return out
 
 

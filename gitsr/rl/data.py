@@ -14,42 +14,10 @@ from gitsr.rl.nstep import NStepWindow
 from gitsr.rl.prioritized import PrioritizedReplayBuffer
 from gitsr.rl.replay import ReplayBuffer
 
-__all__ = ["ReplayDataModule", "EpisodeStream", "TRAIN_SEED_OFFSET", "check_env_args"]
+__all__ = ["ReplayDataModule", "EpisodeStream", "TRAIN_SEED_OFFSET"]
 
 # training episodes are seeded from [2**30, 2**31): evaluation seeds below 2**30 never repeat one
 TRAIN_SEED_OFFSET = 2**30
-
-
-def check_env_args(env_id: str, env_kwargs: Any) -> None:
-    """Refuse, in one line and before any env is made, an id that is no gitsr task (``gitsr.envs.TASKS``),
-    env arguments that are not a mapping of keywords, or a keyword the task's constructor does not take
-    (with the closest one it does take). The values themselves are the env's to check."""
-    import difflib
-    import importlib
-    import inspect
-
-    from gitsr.envs import TASKS
-
-    tasks = ", ".join(TASKS)
-    if env_id not in TASKS:
-        if env_id in gym.registry:  # e.g. CartPole-v1: no CAVs, no metrics to train or evaluate on
-            raise ValueError(f"{env_id} is a gymnasium env but not a gitsr task; the tasks are: {tasks}")
-        close = difflib.get_close_matches(str(env_id), list(TASKS), n=1)
-        hint = f" (did you mean {close[0]}?)" if close else ""
-        raise ValueError(f"unknown env id {env_id!r}{hint}; the gitsr tasks are: {tasks}")
-    if not isinstance(env_kwargs, dict):
-        raise ValueError(f"the env arguments must be an object of keyword arguments, e.g. {{\"n_hdvs\": 6}}, "
-                         f"not {type(env_kwargs).__name__} {env_kwargs!r}")
-    module, _, name = TASKS[env_id].partition(":")
-    params = inspect.signature(getattr(importlib.import_module(module), name)).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return  # takes any keyword: its own constructor checks them
-    known = [k for k, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-    for key in env_kwargs:
-        if key not in known:
-            close = difflib.get_close_matches(str(key), known, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else f"; it takes {', '.join(known)}"
-            raise ValueError(f"{env_id} ({name}) takes no argument {key!r}{hint}")
 
 
 def _widths(space: Any, keys: tuple[str, ...]) -> str:
@@ -248,10 +216,9 @@ class ReplayDataModule(L.LightningDataModule):
     def make_env(self) -> gym.Env:
         """The training env (built once; SUMO itself starts on its first reset)."""
         if self.env is None:
-            import gitsr  # noqa: F401  (registers the env id)
+            from gitsr.envs import make
 
-            check_env_args(self.env_id, self.env_kwargs)  # an unknown id or keyword: one line, not gym's TypeError
-            self.env = gym.make(self.env_id, **self.env_kwargs)
+            self.env = make(self.env_id, **self.env_kwargs)  # an unknown id or keyword: one line
         return self.env
 
     def check_model(self, module) -> None:

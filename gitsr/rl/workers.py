@@ -52,13 +52,11 @@ class _WorkerDied(Exception):
 
 def _serve(conn, env_id: str, env_kwargs: dict) -> None:
     """The worker: builds its env (SUMO starts on the first reset) and answers reset/step/close."""
-    import gymnasium as gym
-
-    import gitsr  # noqa: F401  (registers the env ids)
+    from gitsr.envs import make
 
     env = None
     try:
-        env = gym.make(env_id, **env_kwargs)
+        env = make(env_id, **env_kwargs)
         conn.send(("ok", None))
         while True:
             cmd, arg = conn.recv()

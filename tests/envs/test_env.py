@@ -398,3 +398,20 @@ def test_each_cavs_own_reward_is_its_share_of_the_terms(make_env):
         if terminated or truncated:
             break
     assert seen_collision and seen_success  # CAV 0 changes into CAV 1; CAV 2 takes its ramp
+
+
+@pytest.mark.parametrize("env_id", list(gitsr.envs.TASKS))
+def test_make_gives_every_keyword_to_the_task(env_id, tmp_path):
+    # gymnasium.make takes max_episode_steps for a TimeLimit of its own: the task never saw it, and the
+    # episode was cut without info["metrics"] (a KeyError in gitsr fit with --data.env_kwargs.max_episode_steps)
+    env = gitsr.envs.make(env_id, max_episode_steps=3, network_cache=tmp_path)
+    try:
+        assert type(env) is gitsr.envs.task_class(env_id) and env.max_episode_steps == 3
+        env.reset(seed=0)
+        for t in range(3):
+            _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        assert truncated and not terminated and "metrics" in info
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match=r"takes no argument 'n_hdv' \(did you mean 'n_hdvs'\?\)"):
+        gitsr.envs.make(env_id, n_hdv=3)
