@@ -10,8 +10,13 @@ attempt trained. A trial that finished (``done.json``) is skipped on re-run only
 same configuration (recipe file contents, seed, overrides, evaluation settings); a changed
 configuration is refused, naming the trials and what changed.
 
+Every trial's ``gitsr fit`` arguments are parsed by ``gitsr fit``'s own parser, and every evaluation's env
+arguments checked against the env class, before anything trains or Ray starts. One run at a time writes an
+experiment folder: a second run of it is refused while the first holds ``<folder>/.lock``.
+
 Layout of ``<root>/<name>/``::
 
+    .lock                           held (flock) by the run writing the folder; holds its PID
     experiment.yaml                 the config as run
     summary.json                    every trial's status
     trials/<recipe>-seed<k>/        trial.yaml, fit.log, checkpoints/, csv/ (metrics.csv),
@@ -21,22 +26,27 @@ Layout of ``<root>/<name>/``::
 
 from __future__ import annotations
 
+import fcntl
+import functools
 import hashlib
 import json
 import os
 import shutil
+import socket
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import yaml
 
 from gitsr import recipes
 
-__all__ = ["ExperimentConfig", "Trial", "run_experiment", "RECIPES_DIR"]
+__all__ = ["ExperimentConfig", "Trial", "run_experiment", "evaluation_env", "check_trials", "experiment_lock",
+           "RECIPES_DIR"]
 
 RECIPES_DIR = recipes.FOLDER
 CONFIGS_DIR = Path(__file__).resolve().parent / "configs"  # the shipped experiments: paper, reduced, smoke
@@ -57,7 +67,8 @@ class ExperimentConfig:
             trial trained with: e.g. ``{w_success: 0.0}`` scores a policy trained with an extra reward
             term under the paper's reward, as the references are (default none).
         references: reference policies to evaluate (``random``, ``sumo``, ``keep``), on the task
-            the overrides give the trials (``data.env_id``, ``data.env_kwargs``).
+            the overrides give the trials (``data.env_id``, ``data.env_kwargs`` or ``data.env_kwargs.<key>``)
+            and ``eval_env_kwargs``: the env of :func:`evaluation_env`, which the trials are evaluated on too.
         root: where experiment folders go (default ``runs/experiments``).
         address: a running Ray cluster's address; ``None`` starts a local Ray.
         cpus_per_trial: CPUs (and torch threads) per trial.
@@ -131,13 +142,19 @@ class ExperimentConfig:
         return Path(self.root) / self.name
 
 
+def is_folder_name(name: Any) -> bool:
+    """One plain folder name: ``<root>/<name>`` stays inside ``root`` (no ``..``, ``/``, absolute path or empty)."""
+    return (isinstance(name, str) and name not in ("", ".", "..") and not any(c in name for c in "/\\\0")
+            and Path(name).name == name)
+
+
 def _check_types(path, data: dict) -> None:
     """One line naming the file and key of a value of the wrong type."""
     def is_int(v):
         return isinstance(v, int) and not isinstance(v, bool)
 
     checks = {
-        "name": (lambda v: isinstance(v, str) and v and "/" not in v, "a folder name"),
+        "name": (is_folder_name, "one plain folder name (no '/', not '.' or '..')"),
         "recipes": (lambda v: isinstance(v, list) and all(isinstance(r, str) for r in v), "a list of recipe names"),
         "seeds": (lambda v: isinstance(v, list) and all(is_int(x) for x in v), "a list of integers"),
         "overrides": (lambda v: isinstance(v, dict), "a mapping of LightningCLI arguments"),
@@ -197,10 +214,85 @@ def _trial_config(folder: Path, trial: Trial) -> dict:
     }}
 
 
+def _cli_value(value: Any) -> str:
+    """An override's value on the ``gitsr fit`` command line: a string as written (e.g. a YAML flow mapping),
+    anything else as JSON, which LightningCLI reads as YAML: ``None`` is ``null`` (not the string ``"None"``),
+    ``True`` is ``true``, a mapping stays a mapping."""
+    return value if isinstance(value, str) else json.dumps(value, default=str)
+
+
+def _override_args(overrides: dict[str, Any]) -> list[str]:
+    return [f"--{k}={_cli_value(v)}" for k, v in overrides.items()]
+
+
+def _fit_args(cfg: ExperimentConfig, trial: Trial, folder: Path, trial_config: str) -> list[str]:
+    """A trial's ``gitsr fit`` arguments (after ``fit``) but the overrides; ``trial_config`` is its ``trial.yaml``
+    (a path, or the YAML text itself)."""
+    return ["--config", str(cfg.recipe_path(trial.recipe)), "--config", trial_config,
+            f"--seed_everything={trial.seed}", f"--data.seed={trial.seed}", f"--torch_threads={cfg.cpus_per_trial}",
+            # appended on the command line, so that a recipe's own callbacks (e.g. InitFromCheckpoint) stay
+            "--trainer.callbacks+=gitsr.rl.checkpoint.EpisodeCheckpoint",
+            f"--trainer.callbacks.dirpath={folder / 'checkpoints'}"]
+
+
+def _trial_folder(cfg: ExperimentConfig, trial: Trial) -> Path:
+    return (cfg.folder / "trials" / trial.name).resolve()
+
+
+def evaluation_env(cfg: ExperimentConfig) -> tuple[str | None, dict[str, Any]]:
+    """``(env id, env arguments)`` of every evaluation, the trials' and the references': the env the overrides
+    give the trials (:func:`_overrides_env`), updated by ``eval_env_kwargs``."""
+    env_id, kwargs = _overrides_env(cfg)
+    return env_id, {**kwargs, **cfg.eval_env_kwargs}
+
+
+def _overrides_env(cfg: ExperimentConfig) -> tuple[str | None, dict[str, Any]]:
+    """The env the overrides give the trials: ``data.env_id``; ``data.env_kwargs`` as a whole (a mapping or its
+    YAML text) and ``data.env_kwargs.<key>``, in their order, as ``gitsr fit`` applies them. The id is ``None``
+    where the overrides leave it to the recipes (the default task)."""
+    env_id: str | None = None
+    kwargs: dict[str, Any] = {}
+    prefix = "data.env_kwargs."
+    for key, value in cfg.overrides.items():
+        key = str(key)
+        if key == "data.env_id":
+            env_id = None if value is None else str(value)
+        elif key == "data.env_kwargs":
+            value = _yaml_value(value, key)
+            if not isinstance(value, dict | None):
+                raise ValueError(f"overrides {key} must be a mapping of env arguments, got {value!r}")
+            kwargs = dict(value or {})  # the whole mapping replaces the recipe's
+        elif key.startswith(prefix):
+            *parents, last = key[len(prefix):].split(".")
+            node = kwargs
+            for part in parents:  # data.env_kwargs.a.b: a nested mapping
+                node = node.setdefault(part, {})
+                if not isinstance(node, dict):
+                    raise ValueError(f"overrides {key}: data.env_kwargs.{part} is {node!r}, not a mapping")
+            node[last] = _yaml_value(value, key)
+    return env_id, kwargs
+
+
+def _yaml_value(value: Any, key: str) -> Any:
+    """An override's value as LightningCLI reads it from the command line (a string is YAML)."""
+    if not isinstance(value, str):
+        return value
+    try:
+        return yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise ValueError(f"overrides {key}: {value!r} is not valid YAML") from None
+
+
+def _env_args(cfg: ExperimentConfig) -> list[str]:
+    """``gitsr evaluate``'s ``--env`` and ``--env-kwargs`` of :func:`evaluation_env`. For a checkpoint they update the
+    env it was trained on, which the overrides already set: the same env as the references'."""
+    env_id, kwargs = evaluation_env(cfg)
+    return [*(["--env", env_id] if env_id else []), *(["--env-kwargs", json.dumps(kwargs)] if kwargs else [])]
+
+
 def _evaluate(cfg: ExperimentConfig, who: list[str], out: Path, what: str, env: dict | None = None) -> None:
-    """``gitsr evaluate`` of a checkpoint or reference policy on the experiment's held-out seeds."""
-    if cfg.eval_env_kwargs and "--env-kwargs" not in who:
-        who = [*who, "--env-kwargs", json.dumps(cfg.eval_env_kwargs)]
+    """``gitsr evaluate`` of a checkpoint or reference policy on the experiment's held-out seeds and env."""
+    who = [*who, *_env_args(cfg)]
     proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", *who, "--episodes", str(cfg.eval_episodes),
                            "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(out)],
                           capture_output=True, text=True, env=env, cwd=out.parent.parent)  # never a folder holding gitsr/
@@ -214,18 +306,13 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
     Each attempt starts from an empty trial folder: an interrupted or failed attempt's
     checkpoints, logs and evaluation never mix with this one's.
     """
-    folder = (cfg.folder / "trials" / trial.name).resolve()
+    folder = _trial_folder(cfg, trial)
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
     (folder / "trial.yaml").write_text(yaml.safe_dump(_trial_config(folder, trial)))
-    args = [sys.executable, "-m", "gitsr.cli", "fit", "--config", str(cfg.recipe_path(trial.recipe)),
-            "--config", str(folder / "trial.yaml"), f"--seed_everything={trial.seed}", f"--data.seed={trial.seed}",
-            f"--torch_threads={cfg.cpus_per_trial}",
-            # appended on the command line, so that a recipe's own callbacks (e.g. InitFromCheckpoint) stay
-            "--trainer.callbacks+=gitsr.rl.checkpoint.EpisodeCheckpoint",
-            f"--trainer.callbacks.dirpath={folder / 'checkpoints'}"]
-    args += [f"--{k}={v}" for k, v in cfg.overrides.items()]
+    args = [sys.executable, "-m", "gitsr.cli", "fit", *_fit_args(cfg, trial, folder, str(folder / "trial.yaml")),
+            *_override_args(cfg.overrides)]
     env = {**os.environ, "OMP_NUM_THREADS": str(cfg.cpus_per_trial)}
     start = time.time()
     with open(folder / "fit.log", "w") as log:
@@ -245,31 +332,167 @@ def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
     return done
 
 
-def reference_env_kwargs(cfg: ExperimentConfig) -> dict:
-    """The env arguments of the reference policies: the trials' (``data.env_kwargs`` of the overrides),
-    updated by ``eval_env_kwargs``."""
-    kwargs = cfg.overrides.get("data.env_kwargs", {})
-    kwargs = yaml.safe_load(kwargs) if isinstance(kwargs, str) else dict(kwargs)
-    return {**kwargs, **cfg.eval_env_kwargs}
-
-
 def run_reference(cfg: ExperimentConfig, policy: str) -> dict:
     out = (cfg.folder / "reference" / f"{policy}.json").resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    who = ["--policy", policy]
-    # on the trials' task: the env the overrides give them (the recipes' default otherwise)
-    if "data.env_id" in cfg.overrides:
-        who += ["--env", str(cfg.overrides["data.env_id"])]
-    kwargs = reference_env_kwargs(cfg)
-    if kwargs:
-        who += ["--env-kwargs", json.dumps(kwargs)]
-    _evaluate(cfg, who, out, f"reference {policy}")
+    # on the trials' task: _evaluate adds the env of evaluation_env, as for the trials
+    _evaluate(cfg, ["--policy", policy], out, f"reference {policy}")
     return {"reference": policy}
 
 
+class _ParserBuilt(Exception):
+    def __init__(self, parser: Any) -> None:
+        super().__init__("parser built")
+        self.parser = parser
+
+
+@functools.cache
+def fit_parser() -> Any:
+    """The argument parser of ``gitsr fit`` itself (its LightningCLI's), nothing parsed or instantiated.
+
+    LightningCLI builds its parser and parses in one constructor, then instantiates the model, data and
+    trainer: its parse step is replaced, for this call only, by one that hands the parser back. Errors are
+    raised (``jsonargparse.ArgumentError``), not printed with a usage and exited on. Built once per process
+    (a few seconds); parsing does not change it.
+    """
+    from unittest import mock
+
+    from lightning.pytorch.cli import LightningCLI
+
+    from gitsr.cli import lightning_cli
+
+    def hand_back(self, parser, args) -> None:
+        raise _ParserBuilt(parser)
+
+    with mock.patch.object(LightningCLI, "parse_arguments", hand_back):
+        try:
+            lightning_cli([], run=False)
+        except _ParserBuilt as built:
+            parser = built.parser
+        else:  # pragma: no cover - LightningCLI always parses
+            raise RuntimeError("gitsr fit's parser could not be built")
+    parser.exit_on_error = False
+    return parser
+
+
+def _one_line(exc: BaseException, limit: int = 500) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= limit else text[:limit] + " ..."
+
+
+def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = True) -> None:
+    """Refuse, in one line naming the trial and key, what would fail only once a trial runs: every trial's
+    ``gitsr fit`` arguments (recipe, overrides) parsed by the parser of ``gitsr fit`` (null, a wrong type, an
+    unknown key), and the env arguments of each evaluation (the trial's env updated by ``eval_env_kwargs``;
+    with ``references``, the env of :func:`evaluation_env`) checked against the env class's constructor.
+
+    Nothing is instantiated: no env, model or trainer is made, no folder written.
+    """
+    from gitsr.cli import resolve_recipe_args
+    from gitsr.envs import ENV_ID, check_env_args  # check_env_args: as gitsr fit and gitsr evaluate check them
+
+    def env_check(env_id: str, trained: dict[str, Any], what: str) -> None:
+        try:  # the trial's own env first: a bad key there is the recipe's or an override's, not eval_env_kwargs'
+            check_env_args(env_id, trained)
+        except ValueError as exc:
+            raise ValueError(f"{what}: data.env_id / data.env_kwargs: {_one_line(exc)}") from None
+        try:
+            check_env_args(env_id, {**trained, **cfg.eval_env_kwargs})
+        except ValueError as exc:
+            raise ValueError(f"{what}: eval_env_kwargs: {_one_line(exc)}") from None
+
+    parser = fit_parser() if trials else None  # a few seconds: only when some trial is to run
+    for trial in trials:
+        assert parser is not None
+        folder = _trial_folder(cfg, trial)
+        base = resolve_recipe_args(_fit_args(cfg, trial, folder, json.dumps(_trial_config(folder, trial))))
+        try:
+            config = parser.parse_args([*base, *_override_args(cfg.overrides)])
+        except Exception as exc:  # jsonargparse.ArgumentError, or a recipe that is no YAML mapping
+            try:
+                parser.parse_args(base)
+            except Exception as recipe_exc:
+                raise ValueError(f"trial {trial.name}: recipe {trial.recipe}: {_one_line(recipe_exc)}") from None
+            for key, value in cfg.overrides.items():  # the override that fails alone
+                try:
+                    parser.parse_args([*base, *_override_args({key: value})])
+                except Exception as key_exc:
+                    raise ValueError(f"trial {trial.name}: override {key}={value!r}: {_one_line(key_exc)}") from None
+            raise ValueError(f"trial {trial.name}: overrides: {_one_line(exc)}") from None
+        env_check(config.data.env_id, dict(config.data.env_kwargs or {}), f"trial {trial.name}")
+    if references and cfg.references:
+        env_id, kwargs = _overrides_env(cfg)
+        env_check(env_id or ENV_ID, kwargs, f"references {cfg.references}")
+
+
+def _check_address(address: str, timeout: float = 10.0) -> None:
+    """Refuse, within ``timeout`` s, a Ray address nothing listens at: ``ray.init`` would wait minutes on it."""
+    if address in ("auto", "local"):
+        return
+    host, sep, port = address.split("://", 1)[-1].rstrip("/").rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"Ray address {address!r} is not HOST:PORT (or ray://HOST:PORT, auto)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise RuntimeError(f"no Ray cluster at {address}: cannot connect ({exc.strerror or exc}); start one "
+                           "(ray start --head) or fix --address") from None
+
+
+def _clip(text: str, head: int = 1000, tail: int = 1000) -> str:
+    """The head (which trial, what failed) and the tail (the log's last lines) of a long error."""
+    if len(text) <= head + tail:
+        return text
+    return f"{text[:head]}\n[... {len(text) - head - tail} characters left out ...]\n{text[-tail:]}"
+
+
+def failure(exc: BaseException) -> dict:
+    """A failed trial's entry of ``summary.json``: the error as the trial raised it (not Ray's wrapper of it)."""
+    cause = getattr(exc, "cause", None)  # ray.exceptions.RayTaskError: the exception raised in the task
+    return {"status": "failed", "error": _clip(str(cause if isinstance(cause, BaseException) else exc))}
+
+
+@contextmanager
+def experiment_lock(folder: Path) -> Iterator[None]:
+    """Hold ``<folder>/.lock`` (exclusive ``flock``) while the block runs; refuse at once if another process holds it.
+
+    A second run of the same experiment would delete the first's trial folders mid-training and mix their
+    results. The kernel releases the lock when the holder ends, even when killed; the file keeps the
+    holder's PID for the message.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip()
+            raise RuntimeError(f"{folder} is being written by another gitsr experiment"
+                               f"{f' (PID {holder})' if holder else ''}: wait for it to end, or give this "
+                               "experiment another name") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
 def run_experiment(cfg: ExperimentConfig) -> dict:
-    """Run every unfinished trial and reference on Ray; write and return ``summary.json``."""
+    """Run every unfinished trial and reference on Ray; write and return ``summary.json``.
+
+    The experiment folder is locked for the whole run (:func:`experiment_lock`); the trials and the env
+    arguments are checked (:func:`check_trials`) and the Ray address tried before any trial starts.
+    """
+    if not is_folder_name(cfg.name):
+        raise ValueError(f"name must be one plain folder name (no '/', not '.' or '..'), got {cfg.name!r}")
+    with experiment_lock(cfg.folder):
+        return _run_locked(cfg)
+
+
+def _run_locked(cfg: ExperimentConfig) -> dict:
     import ray
+
+    from gitsr.envs import ENV_ID
 
     trials = [Trial(str(r), int(s)) for r in cfg.recipes for s in cfg.seeds]
     status: dict[str, dict] = {}
@@ -289,27 +512,36 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
         else:
             status[t.name] = {"status": "skipped (finished before)"}
     refs = []
+    env_id, env_kwargs = evaluation_env(cfg)
     for p in cfg.references:
         out = cfg.folder / "reference" / f"{p}.json"
         try:
             ran = json.loads(out.read_text()) if out.is_file() else None
         except (OSError, ValueError):
             ran = None
-        if ran is None:
+        if not isinstance(ran, dict):
             refs.append(p)
         elif (ran.get("episodes"), ran.get("seed")) != (cfg.eval_episodes, cfg.eval_seed):
             changed.append(f"reference/{p} (evaluated on {ran.get('episodes')} episodes from seed {ran.get('seed')})")
-        elif {k: v for k, v in (ran.get("env_kwargs") or {}).items() if k != "cav_control"} != reference_env_kwargs(cfg):
+        elif ran.get("env_id", ENV_ID) != (env_id or ENV_ID):
+            changed.append(f"reference/{p} (evaluated on {ran.get('env_id')})")
+        elif {k: v for k, v in (ran.get("env_kwargs") or {}).items() if k != "cav_control"} != env_kwargs:
             changed.append(f"reference/{p} (evaluated with env arguments {ran.get('env_kwargs')})")
     if changed:
         raise ValueError(f"{cfg.folder} holds results of another configuration: {', '.join(changed)}. Give the "
                          "experiment a new name, or delete those folders to re-run them")
-    cfg.folder.mkdir(parents=True, exist_ok=True)
+    if todo or refs:  # what would fail only in a trial, or after Ray started, fails here
+        check_trials(cfg, todo, references=bool(refs))
+        if cfg.address and not ray.is_initialized():
+            _check_address(cfg.address)
     (cfg.folder / "experiment.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
     if todo or refs:
         started = not ray.is_initialized()
         if started and cfg.address:
-            ray.init(address=cfg.address, log_to_driver=False)
+            try:
+                ray.init(address=cfg.address, log_to_driver=False)
+            except Exception as exc:  # e.g. ray's AuthenticationError: one line, not Ray's traceback
+                raise RuntimeError(f"cannot join the Ray cluster at {cfg.address}: {_one_line(exc, 300)}") from None
         elif started:
             ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
         options = {"num_cpus": cfg.cpus_per_trial, "max_retries": cfg.max_retries, "retry_exceptions": True}
@@ -324,7 +556,7 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
                 ray.get(ready[0])
                 status[name] = {"status": "finished"}
             except Exception as exc:  # reported; the other trials go on
-                status[name] = {"status": "failed", "error": str(exc)[-2000:]}
+                status[name] = failure(exc)
             print(f"[gitsr experiment] {name}: {status[name]['status']}", flush=True)
         if started:
             ray.shutdown()

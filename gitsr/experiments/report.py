@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -23,6 +24,83 @@ ABLATION_PAIRS = {"gitsr": "gitsr_scenecentric", "madqn_scene": "madqn_scene_sce
 PAPER_COMPARISONS = [("gitsr", "madqn"), ("gitsr", "madqn_transformer"), ("madqn_transformer", "madqn"),
                      *ABLATION_PAIRS.items()]
 COMPARED = ("success_rate", "collisions", "mean_speed", "return")
+# env arguments that change what a policy observes or where files go, not the task it is scored on: an ablation
+# without action masks (action_mask) is evaluated on the same task as its full recipe
+NOT_THE_TASK = ("action_mask", "network_cache", "render_mode")
+
+
+def _damaged(path: Path, why: str) -> ValueError:
+    return ValueError(f"{path} is damaged: {why}; re-run that trial or evaluation (or delete it)")
+
+
+def _read_json(path: Path) -> Any:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing")
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:  # json.JSONDecodeError, UnicodeDecodeError
+        raise _damaged(path, f"not valid JSON ({exc})") from None
+
+
+def _number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def read_evaluation(path: Path) -> dict:
+    """A ``gitsr evaluate --per-episode`` result, its shape checked: each metric's ``mean`` and ``std``, and
+    ``per_episode`` a list of each episode's metrics."""
+    ev = _read_json(path)
+    metrics = ev.get("metrics") if isinstance(ev, dict) else None
+    for m in METRICS:
+        if not (isinstance(metrics, dict) and isinstance(metrics.get(m), dict)
+                and _number(metrics[m].get("mean")) and _number(metrics[m].get("std"))):
+            raise _damaged(path, f"not a result of gitsr evaluate (no numbers metrics.{m}.mean and .std)")
+    per = ev.get("per_episode", [])
+    if not isinstance(per, list) or not all(isinstance(e, dict) and all(_number(e.get(m)) for m in METRICS)
+                                            for e in per):
+        raise _damaged(path, f"per_episode is not a list of each episode's {', '.join(METRICS)}")
+    return ev
+
+
+def read_experiment(folder: Path) -> dict:
+    """The ``experiment.yaml`` of an experiment folder (``{}`` where there is none)."""
+    path = folder / "experiment.yaml"
+    if not path.is_file():
+        return {}
+    try:
+        exp = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        where = getattr(exc, "problem_mark", None)
+        line = f" at line {where.line + 1}" if where is not None else ""
+        raise _damaged(path, f"not valid YAML{line}") from None
+    exp = {} if exp is None else exp
+    if not isinstance(exp, dict):
+        raise _damaged(path, f"an experiment is a mapping of keys, not {type(exp).__name__}")
+    return exp
+
+
+def _task(ev: dict) -> tuple[str | None, str]:
+    """The task an evaluation ran on: its env id and env arguments (but :data:`NOT_THE_TASK`), as a key."""
+    raw = ev.get("env_kwargs")
+    kwargs = raw if isinstance(raw, dict) else {}
+    return ev.get("env_id"), json.dumps({k: v for k, v in kwargs.items() if k not in NOT_THE_TASK}, sort_keys=True,
+                                        default=str)
+
+
+def _tasks(methods: dict[str, list[dict]]) -> set[tuple[str | None, str]]:
+    return {s["task"] for seeds in methods.values() for s in seeds if "task" in s}
+
+
+def _task_difference(mine: set, theirs: set) -> str:
+    """``env_id A vs B; n_hdvs 2 vs '(default)'``: what differs between the tasks of two folders."""
+    if len(mine) == 1 and len(theirs) == 1:
+        (id_a, kw_a), (id_b, kw_b) = next(iter(mine)), next(iter(theirs))
+        a, b = json.loads(kw_a), json.loads(kw_b)
+        parts = [f"env_id {id_a} vs {id_b}"] if id_a != id_b else []
+        parts += [f"{k} {a.get(k, '(default)')!r} vs {b.get(k, '(default)')!r}" for k in sorted({*a, *b})
+                  if a.get(k, "(default)") != b.get(k, "(default)")]
+        return "; ".join(parts)
+    return f"tasks {sorted(mine, key=str)} vs {sorted(theirs, key=str)}"
 
 
 def load_trials(folder: Path) -> dict[str, list[dict]]:
@@ -31,15 +109,23 @@ def load_trials(folder: Path) -> dict[str, list[dict]]:
     methods: dict[str, list[dict]] = {}
     for done in sorted((folder / "trials").glob("*/done.json")):
         trial = done.parent
-        info = json.loads(done.read_text())
-        ev = json.loads((trial / "eval.json").read_text())
-        rows = [r for r in csv.DictReader(open(trial / "csv" / "version_0" / "metrics.csv"))
-                if r.get("episode/return")]
-        curve = {m: np.array([float(r[f"episode/{m}"]) for r in rows]) for m in METRICS}
+        info = _read_json(done)
+        if not (isinstance(info, dict) and isinstance(info.get("recipe"), str) and "seed" in info):
+            raise _damaged(done, "not a finished trial's record (no recipe and seed)")
+        ev = read_evaluation(trial / "eval.json")
+        path = trial / "csv" / "version_0" / "metrics.csv"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} is missing: {trial.name}'s training curves")
+        with open(path, newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r.get("episode/return")]
+        try:
+            curve = {m: np.array([float(r[f"episode/{m}"]) for r in rows]) for m in METRICS}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise _damaged(path, f"an episode row without a number ({exc})") from None
         episodes = {m: [float(e[m]) for e in ev.get("per_episode", [])] for m in METRICS}
         methods.setdefault(Path(info["recipe"]).stem, []).append(
             {"seed": info["seed"], "eval": {m: ev["metrics"][m]["mean"] for m in METRICS}, "curve": curve,
-             "episodes": episodes})
+             "episodes": episodes, "task": _task(ev)})
     return methods
 
 
@@ -194,7 +280,11 @@ def write_report(folder: str | Path, out: str | Path | None = None, window: int 
     ``results.md`` also holds the statistics: per method a 95% bootstrap CI and the IQM, and for
     each of ``comparisons`` (default: the paper's pairs that are present) Welch's test and the
     probability of improvement. ``also``: further experiment folders whose trials join the table (e.g. an
-    ablation's next to its full recipe's); they must have been evaluated on the same episodes."""
+    ablation's next to its full recipe's); they must have been evaluated on the same episodes and task
+    (env id and env arguments, but those of :data:`NOT_THE_TASK`).
+
+    Everything is read and checked before anything is written: a damaged file, an ``out`` that is a
+    file, a compared method that is in no folder are refused in one line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -202,29 +292,45 @@ def write_report(folder: str | Path, out: str | Path | None = None, window: int 
     if not (folder / "trials").is_dir():
         raise FileNotFoundError(f"{folder} is not an experiment folder (no trials/)")
     out = Path(out) if out else folder / "report"
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"the output {out} is a file: a report is a folder (results.md, results.csv, figures)")
     methods = load_trials(folder)
     if not methods:
         raise ValueError(f"{folder}: no finished trial to report")
-    exp = yaml.safe_load((folder / "experiment.yaml").read_text()) if (folder / "experiment.yaml").is_file() else {}
+    exp = read_experiment(folder)
+    tasks = _tasks(methods)
     for other in map(Path, also or []):
         if not (other / "trials").is_dir():
             raise FileNotFoundError(f"{other} is not an experiment folder (no trials/)")
-        theirs = yaml.safe_load((other / "experiment.yaml").read_text()) if (other / "experiment.yaml").is_file() else {}
+        theirs = read_experiment(other)
         keys = ("eval_episodes", "eval_seed", "eval_env_kwargs")
         if any(exp.get(k) != theirs.get(k) for k in keys):
             raise ValueError(f"{other} was evaluated on other episodes or env arguments than {folder} "
                              f"({ {k: theirs.get(k) for k in keys} } vs { {k: exp.get(k) for k in keys} })")
-        for method, seeds in load_trials(other).items():
+        joined = load_trials(other)
+        their_tasks = _tasks(joined)
+        if joined and their_tasks != tasks:  # e.g. the merge task next to the off-ramp one
+            raise ValueError(f"{other} was evaluated on another task than {folder}: "
+                             f"{_task_difference(their_tasks, tasks)}")
+        for method, seeds in joined.items():
             if method in methods:
                 raise ValueError(f"method {method!r} is in both {folder} and {other}")
             methods[method] = seeds
+    for pair in comparisons or []:  # the default pairs are those present; a pair asked for must be
+        unknown = [m for m in pair if m not in methods]
+        if unknown:
+            raise ValueError(f"compare {pair[0]}:{pair[1]}: no method {unknown[0]!r} in "
+                             f"{', '.join(map(str, [folder, *(also or [])]))}; the methods are {sorted(methods)}")
+    references = [(ref.stem, read_evaluation(ref)) for ref in sorted((folder / "reference").glob("*.json"))]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot make the output folder {out}: {exc.strerror or exc}") from None
     rows = []
     for method, seeds in sorted(methods.items()):
         rows.append([method, str(len(seeds))] + [_fmt([s["eval"][m] for s in seeds]) for m in METRICS])
-    for ref in sorted((folder / "reference").glob("*.json")):
-        r = json.loads(ref.read_text())
-        rows.append([f"{ref.stem} (reference)", "-"] + [
+    for name, r in references:
+        rows.append([f"{name} (reference)", "-"] + [
             f"{r['metrics'][m]['mean']:.3f} ± {r['metrics'][m]['std']:.3f}" for m in METRICS])
     header = ["method", "seeds"] + [LABELS[m] for m in METRICS]
     with open(out / "results.csv", "w", newline="") as f:

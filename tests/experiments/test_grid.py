@@ -57,6 +57,8 @@ def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
     statuses = json.loads("\n".join(lines[start:]))["trials"]
     assert statuses["madqn-seed0"]["status"] == statuses["gitsr-seed0"]["status"] == "finished"
     assert statuses["broken-seed0"]["status"] == "failed" and "in_dim: 150" in statuses["broken-seed0"]["error"]
+    # the error as the trial raised it, its head kept (not Ray's wrapper, not only the log's tail)
+    assert statuses["broken-seed0"]["error"].startswith("trial broken-seed0: gitsr fit exited with")
     assert all(statuses[f"reference/{p}"]["status"] == "finished" for p in ("random", "sumo", "keep"))
     trial = folder / "trials" / "madqn-seed0"
     for name in ("done.json", "eval.json", "checkpoints/last.ckpt", "csv/version_0/metrics.csv", "fit.log"):

@@ -1,0 +1,294 @@
+"""What an experiment or report refuses, in one line and before anything trains, Ray starts or a file is written;
+the env the references share with the trials; one writer per experiment folder. No training here."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gitsr.cli import main
+from gitsr.evaluation import METRICS
+from gitsr.experiments import ExperimentConfig, Trial, grid
+
+OFFRAMP, MERGE = "gitsr/HighwayOffRamp-v0", "gitsr/HighwayMerge-v0"
+
+
+def experiment_file(tmp_path: Path, **changes) -> Path:
+    """A one-trial experiment (madqn, seed 0, the keep reference) under ``tmp_path/runs/x``."""
+    data = {"name": "x", "recipes": ["madqn"], "seeds": [0], "root": str(tmp_path / "runs"),
+            "overrides": {"trainer.max_epochs": 1}, "eval_episodes": 1, "references": ["keep"]}
+    data.update(changes)
+    path = tmp_path / "x.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def refused(capsys, *args: str) -> str:
+    """``gitsr <args>``'s one-line error (exit 2)."""
+    with pytest.raises(SystemExit) as exit:
+        main(list(args))
+    err = capsys.readouterr().err
+    assert exit.value.code == 2 and err.count("\n") == 1, err
+    return err
+
+
+# --- 1. the references run on the trials' env -------------------------------------------------------------
+
+
+def test_the_evaluation_env_of_every_form_of_override():
+    def env(overrides, eval_env_kwargs=None):
+        cfg = ExperimentConfig(name="x", recipes=["madqn"], overrides=overrides, eval_env_kwargs=eval_env_kwargs or {})
+        return grid.evaluation_env(cfg)
+
+    assert env({}) == (None, {})
+    assert env({"data.env_kwargs.n_hdvs": 2}) == (None, {"n_hdvs": 2})
+    assert env({"data.env_kwargs": {"n_lanes": 4}, "data.env_kwargs.n_hdvs": 2}) == (None, {"n_lanes": 4, "n_hdvs": 2})
+    assert env({"data.env_kwargs.n_hdvs": 2, "data.env_kwargs": "{n_lanes: 4}"}) == (None, {"n_lanes": 4})  # replaced
+    assert env({"data.env_id": MERGE, "data.env_kwargs.n_hdvs": 2}, {"w_speed": 1.0}) == (MERGE, {"n_hdvs": 2,
+                                                                                               "w_speed": 1.0})
+
+
+def test_trials_and_references_are_evaluated_on_one_env(tmp_path, monkeypatch):
+    """Both evaluations get the same --env and --env-kwargs; the trial's fit gets null as null."""
+    cfg = ExperimentConfig.from_yaml(experiment_file(
+        tmp_path, overrides={"trainer.max_epochs": 1, "data.env_id": MERGE, "data.env_kwargs.n_hdvs": 2,
+                             "model.tau": None}, eval_env_kwargs={"w_speed": 1.0}))
+    calls = []
+
+    def fake_run(args, **kwargs):  # no training, no SUMO: what each subprocess was asked to do
+        calls.append(list(args))
+        if args[3] == "fit":
+            dirpath = next(a.split("=", 1)[1] for a in args if a.startswith("--trainer.callbacks.dirpath="))
+            Path(dirpath).mkdir(parents=True)
+            (Path(dirpath) / "last.ckpt").write_bytes(b"")
+        else:
+            Path(args[args.index("--output") + 1]).write_text("{}")
+        return subprocess.CompletedProcess(args, 0, "", "")
+
+    monkeypatch.setattr(grid.subprocess, "run", fake_run)
+    grid.run_trial(cfg, Trial("madqn", 0))
+    grid.run_reference(cfg, "keep")
+    fit, trial_eval, reference_eval = calls
+    assert "--model.tau=null" in fit and "--data.env_kwargs.n_hdvs=2" in fit  # null, not the string "None"
+    env = ["--env", MERGE, "--env-kwargs", json.dumps({"n_hdvs": 2, "w_speed": 1.0})]
+    for call in (trial_eval, reference_eval):
+        start = call.index("--env")
+        assert call[start:start + 4] == env, call
+
+
+def test_a_reference_runs_with_the_dotted_env_overrides(tmp_path):
+    cfg = ExperimentConfig.from_yaml(experiment_file(tmp_path, overrides={"data.env_kwargs.n_hdvs": 2}))
+    grid.run_reference(cfg, "keep")  # one real episode
+    ran = json.loads((cfg.folder / "reference" / "keep.json").read_text())
+    assert ran["env_kwargs"] == {"n_hdvs": 2} and ran["episodes"] == 1
+
+
+@pytest.mark.parametrize("overrides, match", [
+    ({"data.env_kwargs.n_hdvs": 2}, r"reference/keep \(evaluated with env arguments \{\}\)"),
+    ({"data.env_id": MERGE}, rf"reference/keep \(evaluated on {OFFRAMP}\)"),
+])
+def test_a_reference_of_another_env_is_refused_not_kept(overrides, match, tmp_path):
+    cfg = ExperimentConfig.from_yaml(experiment_file(tmp_path, overrides=overrides))
+    trial = cfg.folder / "trials" / "madqn-seed0"
+    trial.mkdir(parents=True)
+    (trial / "done.json").write_text(json.dumps({"config": grid.trial_fingerprint(cfg, Trial("madqn", 0))}))
+    (cfg.folder / "reference").mkdir()
+    (cfg.folder / "reference" / "keep.json").write_text(json.dumps(
+        {"episodes": 1, "seed": 0, "env_id": OFFRAMP, "env_kwargs": {}}))  # run with the default env
+    with pytest.raises(ValueError, match=match):
+        grid.run_experiment(cfg)
+
+
+# --- 5. one writer per experiment folder ------------------------------------------------------------------
+
+
+def test_two_lock_attempts_on_one_folder(tmp_path):
+    with grid.experiment_lock(tmp_path / "e"):
+        with pytest.raises(RuntimeError, match=f"{tmp_path / 'e'} is being written by another gitsr experiment "
+                                               rf"\(PID {os.getpid()}\)"):
+            with grid.experiment_lock(tmp_path / "e"):
+                pass
+    with grid.experiment_lock(tmp_path / "e"):  # released
+        pass
+
+
+def test_a_second_run_of_one_experiment_is_refused_at_once(tmp_path, capsys):
+    path = experiment_file(tmp_path)
+    folder = tmp_path / "runs" / "x"
+    log = folder / "trials" / "madqn-seed0" / "fit.log"  # the first run's trial, mid-training
+    log.parent.mkdir(parents=True)
+    log.write_text("training")
+    code = ("import sys, time\nfrom pathlib import Path\nfrom gitsr.experiments.grid import experiment_lock\n"
+            "with experiment_lock(Path(sys.argv[1])):\n    print('locked', flush=True)\n    time.sleep(600)\n")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        start = time.time()
+        err = refused(capsys, "experiment", "--config", str(path))
+        assert time.time() - start < 10  # at once: before any check, parse or Ray
+        assert str(folder) in err and f"PID {holder.pid}" in err
+        assert log.read_text() == "training" and not (folder / "experiment.yaml").exists()  # nothing touched
+    finally:
+        holder.kill()  # SIGKILL: no clean-up in the holder
+        holder.wait()
+    with grid.experiment_lock(folder):  # the kernel released the killed holder's lock
+        assert (folder / ".lock").read_text().strip() == str(os.getpid())
+
+
+# --- 6. the folder name ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["..", ".", "../elsewhere", "a/b", "/tmp/elsewhere", ""])
+def test_a_name_that_is_not_one_plain_folder_is_refused(name, tmp_path):
+    with pytest.raises(ValueError, match=r"name must be one plain folder name .*, got"):
+        ExperimentConfig.from_yaml(experiment_file(tmp_path, name=name))
+    cfg = ExperimentConfig(name=name, recipes=["madqn"], root=str(tmp_path / "runs"))  # built in Python
+    with pytest.raises(ValueError, match="name must be one plain folder name"):
+        grid.run_experiment(cfg)
+    assert not (tmp_path / "runs").exists()
+
+
+# --- 7. trial arguments checked up front -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("changes, named", [
+    ({"overrides": {"model.tau": "fast"}}, "trial madqn-seed0: override model.tau='fast': "),
+    ({"overrides": {"model.gamma": None}}, "trial madqn-seed0: override model.gamma=None: "),  # not optional
+    ({"overrides": {"trainer.max_epochs": 1, "model.nope": 1}},
+     "trial madqn-seed0: override model.nope=1: unrecognized arguments"),
+    ({"overrides": {"data.env_kwargs.n_hdv": 2}}, "trial madqn-seed0: data.env_id / data.env_kwargs: "
+                                                  f"{OFFRAMP} (HighwayOffRampEnv) takes no argument 'n_hdv'"),
+    ({"eval_env_kwargs": {"w_sucess": 0.0}}, "trial madqn-seed0: eval_env_kwargs: "
+                                             f"{OFFRAMP} (HighwayOffRampEnv) takes no argument 'w_sucess'"),
+    ({"overrides": {"data.env_id": "gitsr/Nope-v0"}}, "unknown env id 'gitsr/Nope-v0'"),
+])
+def test_bad_trial_arguments_are_refused_before_ray_starts(changes, named, tmp_path, capsys):
+    import ray
+
+    err = refused(capsys, "experiment", "--config", str(experiment_file(tmp_path, **changes)))
+    assert named in err
+    assert not ray.is_initialized() and not (tmp_path / "runs" / "x" / "experiment.yaml").exists()
+
+
+def test_a_null_override_that_the_trial_takes_passes_the_check(tmp_path):
+    cfg = ExperimentConfig.from_yaml(experiment_file(tmp_path, overrides={"model.tau": None}))
+    grid.check_trials(cfg, [Trial("madqn", 0)])  # MADQN's tau: float | None; None is no soft update
+    from gitsr.cli import resolve_recipe_args
+
+    config = grid.fit_parser().parse_args(resolve_recipe_args(["--config", "madqn",
+                                                               *grid._override_args(cfg.overrides)]))
+    assert config.model.tau is None
+
+
+# --- 8. one-line errors ----------------------------------------------------------------------------------
+
+
+def test_a_failed_trial_keeps_the_head_and_the_tail_of_its_error():
+    from ray.exceptions import RayTaskError
+
+    text = ("trial madqn-seed0: gitsr fit exited with 1:\n" + "".join(f"log line {i}\n" for i in range(1000))
+            + "ValueError: the last line")
+    wrapped = RayTaskError("run_trial", "Traceback (most recent call last):\n  ...", RuntimeError(text))
+    for exc in (RuntimeError(text), wrapped, wrapped.as_instanceof_cause()):  # ray.get raises the last kind
+        entry = grid.failure(exc)
+        assert entry["status"] == "failed"
+        error = entry["error"]
+        assert error.startswith("trial madqn-seed0: gitsr fit exited with 1:\nlog line 0\n")
+        assert error.endswith("log line 999\nValueError: the last line") and "characters left out" in error
+        assert len(error) < 2100
+
+
+def test_an_unreachable_ray_address_fails_fast_in_one_line(tmp_path, capsys):
+    import ray
+
+    with socket.socket() as sock:  # a port nothing listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    start = time.time()
+    err = refused(capsys, "experiment", "--config", str(experiment_file(tmp_path)), "--address", f"127.0.0.1:{port}")
+    assert time.time() - start < 30 and f"no Ray cluster at 127.0.0.1:{port}" in err
+    assert not ray.is_initialized()
+
+
+def fake_trial(folder: Path, recipe: str = "madqn", env_id: str = OFFRAMP, env_kwargs: dict | None = None) -> Path:
+    """A finished trial as the report reads it: done.json, eval.json, csv/version_0/metrics.csv."""
+    trial = folder / "trials" / f"{recipe}-seed0"
+    (trial / "csv" / "version_0").mkdir(parents=True)
+    (trial / "done.json").write_text(json.dumps({"trial": trial.name, "recipe": recipe, "seed": 0}))
+    per = [{"success_rate": 0.5, "collisions": 1.0, "mean_speed": 10.0, "return": 100.0 + k} for k in range(3)]
+    (trial / "eval.json").write_text(json.dumps(
+        {"policy": "checkpoint:last.ckpt", "env_id": env_id, "env_kwargs": env_kwargs or {}, "episodes": 3, "seed": 0,
+         "metrics": {m: {"mean": float(np.mean([e[m] for e in per])), "std": 0.0} for m in METRICS},
+         "per_episode": per}))
+    rows = ["epoch,episode/return,episode/success_rate,episode/collisions,episode/mean_speed"]
+    rows += [f"{k},{10.0 * k},0.5,1.0,9.0" for k in range(4)]
+    (trial / "csv" / "version_0" / "metrics.csv").write_text("\n".join(rows) + "\n")
+    return trial
+
+
+def fake_experiment(root: Path, name: str, **trial) -> Path:
+    folder = root / name
+    fake_trial(folder, **trial)
+    (folder / "experiment.yaml").write_text(yaml.safe_dump(
+        {"name": name, "eval_episodes": 3, "eval_seed": 0, "eval_env_kwargs": {}}))
+    return folder
+
+
+def test_a_report_output_that_is_a_file_is_refused(tmp_path, capsys):
+    folder = fake_experiment(tmp_path, "a")
+    (tmp_path / "out.md").write_text("mine")
+    err = refused(capsys, "report", str(folder), "--output", str(tmp_path / "out.md"))
+    assert f"the output {tmp_path / 'out.md'} is a file" in err
+    assert (tmp_path / "out.md").read_text() == "mine"
+
+
+NOT_AN_EVALUATION = "not a result of gitsr evaluate (no numbers metrics.success_rate.mean and .std)"
+
+
+@pytest.mark.parametrize("name, content, why", [
+    ("trials/madqn-seed0/eval.json", "{not json", "not valid JSON"),
+    ("trials/madqn-seed0/eval.json", '{"metrics": {}}', NOT_AN_EVALUATION),
+    ("trials/madqn-seed0/eval.json", '[1, 2]', NOT_AN_EVALUATION),
+    ("trials/madqn-seed0/done.json", "", "not valid JSON"),
+    ("experiment.yaml", "name: [x\n", "not valid YAML at line"),
+    ("experiment.yaml", "- a\n- list\n", "an experiment is a mapping of keys, not list"),
+])
+def test_a_damaged_file_in_the_folder_is_named(name, content, why, tmp_path, capsys):
+    folder = fake_experiment(tmp_path, "a")
+    (folder / name).write_text(content)
+    err = refused(capsys, "report", str(folder), "--output", str(tmp_path / "out"))
+    assert f"{folder / name} is damaged: {why}" in err
+    assert not (tmp_path / "out").exists()  # nothing written
+
+
+def test_an_unknown_compared_method_is_named_with_the_known_ones(tmp_path, capsys):
+    folder = fake_experiment(tmp_path, "a")
+    err = refused(capsys, "report", str(folder), "--output", str(tmp_path / "out"), "--compare", "madqn:nope")
+    assert "compare madqn:nope: no method 'nope'" in err and "the methods are ['madqn']" in err
+
+
+@pytest.mark.parametrize("theirs, difference", [
+    ({"env_id": MERGE}, f"env_id {MERGE} vs {OFFRAMP}"),
+    ({"env_kwargs": {"n_hdvs": 2}}, "n_hdvs 2 vs '(default)'"),
+])
+def test_report_with_a_folder_of_another_task_is_refused(theirs, difference, tmp_path, capsys):
+    folder = fake_experiment(tmp_path, "offramp")
+    other = fake_experiment(tmp_path, "other", recipe="gitsr", **theirs)
+    err = refused(capsys, "report", str(folder), "--with", str(other), "--output", str(tmp_path / "out"))
+    assert f"{other} was evaluated on another task than {folder}: {difference}" in err
+
+
+def test_report_with_a_folder_that_differs_only_in_what_the_policy_observes(tmp_path):
+    from gitsr.experiments.report import write_report
+
+    folder = fake_experiment(tmp_path, "full", env_kwargs={"action_mask": True, "w_success": 0.0})
+    other = fake_experiment(tmp_path, "ablation", recipe="gitsr", env_kwargs={"w_success": 0.0})  # no masks
+    result = write_report(folder, tmp_path / "out", also=[other])
+    assert result["methods"] == ["gitsr", "madqn"]
