@@ -109,7 +109,27 @@ def set_torch_threads(threads: int) -> None:
         pass
 
 
-def lightning_cli(args: list[str] | None = None, run: bool = True):
+class ParserOnly(Exception):
+    """Raised by :func:`fit_parser`'s LightningCLI in place of parsing: it carries the parser."""
+
+    def __init__(self, parser) -> None:
+        super().__init__("gitsr fit's parser, built and not used")
+        self.parser = parser
+
+
+def fit_parser():
+    """The argument parser of ``gitsr fit`` itself (its LightningCLI's), with nothing parsed or instantiated;
+    its errors are raised (``jsonargparse.ArgumentError``), not printed with a usage and exited on. For
+    checking a command line before it runs (``gitsr experiment`` checks every trial's)."""
+    try:
+        lightning_cli([], run=False, parser_only=True)
+    except ParserOnly as built:
+        built.parser.exit_on_error = False
+        return built.parser
+    raise AssertionError("LightningCLI did not parse")  # it always parses in its constructor
+
+
+def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: bool = False):
     """LightningCLI over :class:`~gitsr.rl.MADQN` and :class:`~gitsr.rl.ReplayDataModule`.
 
     Trainer defaults: 3000 epochs (= training episodes), gradient clipping at 10 and ``last.ckpt``
@@ -183,6 +203,11 @@ def lightning_cli(args: list[str] | None = None, run: bool = True):
                 help="torch intra-op threads for acting and updates (default 1: on a few CPU cores a batch-32 "
                      "update is no faster with 2, and with anything else busy every small op between SUMO "
                      "steps waits for the pool; 0 keeps torch's own choice, one per core)")
+
+        def parse_arguments(self, parser, args) -> None:
+            if parser_only:  # LightningCLI builds its parser and parses in one constructor: stop in between
+                raise ParserOnly(parser)
+            super().parse_arguments(parser, args)
 
         def before_instantiate_classes(self) -> None:
             threads = self._get(self.config, "torch_threads")

@@ -340,39 +340,12 @@ def run_reference(cfg: ExperimentConfig, policy: str) -> dict:
     return {"reference": policy}
 
 
-class _ParserBuilt(Exception):
-    def __init__(self, parser: Any) -> None:
-        super().__init__("parser built")
-        self.parser = parser
-
-
 @functools.cache
 def fit_parser() -> Any:
-    """The argument parser of ``gitsr fit`` itself (its LightningCLI's), nothing parsed or instantiated.
+    """:func:`gitsr.cli.fit_parser`, built once per process (a few seconds); parsing does not change it."""
+    from gitsr.cli import fit_parser as build
 
-    LightningCLI builds its parser and parses in one constructor, then instantiates the model, data and
-    trainer: its parse step is replaced, for this call only, by one that hands the parser back. Errors are
-    raised (``jsonargparse.ArgumentError``), not printed with a usage and exited on. Built once per process
-    (a few seconds); parsing does not change it.
-    """
-    from unittest import mock
-
-    from lightning.pytorch.cli import LightningCLI
-
-    from gitsr.cli import lightning_cli
-
-    def hand_back(self, parser, args) -> None:
-        raise _ParserBuilt(parser)
-
-    with mock.patch.object(LightningCLI, "parse_arguments", hand_back):
-        try:
-            lightning_cli([], run=False)
-        except _ParserBuilt as built:
-            parser = built.parser
-        else:  # pragma: no cover - LightningCLI always parses
-            raise RuntimeError("gitsr fit's parser could not be built")
-    parser.exit_on_error = False
-    return parser
+    return build()
 
 
 def _one_line(exc: BaseException, limit: int = 500) -> str:
@@ -485,8 +458,15 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
     """
     if not is_folder_name(cfg.name):
         raise ValueError(f"name must be one plain folder name (no '/', not '.' or '..'), got {cfg.name!r}")
-    with experiment_lock(cfg.folder):
-        return _run_locked(cfg)
+    existed = cfg.folder.exists()
+    try:
+        with experiment_lock(cfg.folder):
+            return _run_locked(cfg)
+    except BaseException:
+        # refused before anything was written (a bad override, say): leave no folder holding only the lock
+        if not existed and cfg.folder.is_dir() and [p.name for p in cfg.folder.iterdir()] == [".lock"]:
+            shutil.rmtree(cfg.folder, ignore_errors=True)
+        raise
 
 
 def _run_locked(cfg: ExperimentConfig) -> dict:

@@ -174,7 +174,7 @@ def test_bad_trial_arguments_are_refused_before_ray_starts(changes, named, tmp_p
 
     err = refused(capsys, "experiment", "--config", str(experiment_file(tmp_path, **changes)))
     assert named in err
-    assert not ray.is_initialized() and not (tmp_path / "runs" / "x" / "experiment.yaml").exists()
+    assert not ray.is_initialized() and not (tmp_path / "runs" / "x").exists()  # no folder holding only a lock
 
 
 def test_a_null_override_that_the_trial_takes_passes_the_check(tmp_path):
