@@ -208,7 +208,8 @@ class HighwayMergeEnv(SumoTask):
         max_episode_steps: (default ``200``).
         cav_control: ``"agent"`` (default) or ``"sumo"`` (SUMO's models drive the CAVs: the
             SUMO-native reference policy).
-        cav_safety, action_mask, network_cache, sumo_args, render_mode: as in :class:`~gitsr.envs.HighwayOffRampEnv`.
+        cav_safety, action_mask, network_cache, sumo_args, render_mode, sumo_backend: as in
+            :class:`~gitsr.envs.HighwayOffRampEnv`.
     """
 
     #: ``ramp_length`` and ``accel_length`` leave room for the junctions
@@ -247,6 +248,7 @@ class HighwayMergeEnv(SumoTask):
         network_cache: str | os.PathLike | None = None,
         sumo_args: Sequence[str] = (),
         render_mode: str | None = None,
+        sumo_backend: str = "auto",
     ) -> None:
         super().__init__()
         check_numbers(self.NUMBERS, locals())
@@ -256,7 +258,7 @@ class HighwayMergeEnv(SumoTask):
             n_ramp_hdvs = int(round(0.3 * n_hdvs))
         self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                           accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                          cav_safety, action_mask)
+                          cav_safety, action_mask, sumo_backend)
         if not 0 <= n_ramp_cavs <= n_cavs:
             raise ValueError(f"n_ramp_cavs must be in 0..n_cavs={n_cavs}, got {n_ramp_cavs}")
         if not 0 <= n_ramp_hdvs <= n_hdvs:
@@ -328,15 +330,13 @@ class HighwayMergeEnv(SumoTask):
         raise ValueError(f"x={x} lies inside the merge junction; SUMO cannot place a vehicle there")
 
     def _add_routes(self) -> None:
-        import libsumo
-
-        libsumo.route.add("ramp", ["ramp", "main1", "main2"])
+        sumo = self.sumo
+        sumo.route.add("ramp", ["ramp", "main1", "main2"])
         for k in range(3):
-            libsumo.route.add(f"main_from{k}", ["main0", "main1", "main2"][k:])
+            sumo.route.add(f"main_from{k}", ["main0", "main1", "main2"][k:])
 
     def _add_vehicle(self, dep: Departure) -> None:
-        import libsumo
-
+        sumo = self.sumo
         if dep.x is None:
             if dep.lane == 0:
                 route, lane, pos = "ramp", 0, "base"
@@ -348,7 +348,7 @@ class HighwayMergeEnv(SumoTask):
             pos = repr(p)
         vtype = f"cav{self._cav_vtype[dep.index]}" if dep.kind == "cav" else "hdv"
         try:
-            libsumo.vehicle.add(f"{dep.kind}{dep.index}", route, typeID=vtype, depart=repr(float(dep.time)),
+            sumo.vehicle.add(f"{dep.kind}{dep.index}", route, typeID=vtype, depart=repr(float(dep.time)),
                                 departLane=str(lane), departPos=pos, departSpeed=repr(float(self._depart_speed(dep))))
         except Exception as exc:
             raise RuntimeError(f"SUMO refused {dep}: {exc}") from exc
@@ -380,11 +380,8 @@ class HighwayMergeEnv(SumoTask):
                 self._merged_at[k] = self._t + 1
         return row
 
-    @staticmethod
-    def _lane_pos(vid: str) -> float:
-        import libsumo
-
-        return libsumo.vehicle.getLanePosition(vid)
+    def _lane_pos(self, vid: str) -> float:
+        return self.sumo.vehicle.getLanePosition(vid)
 
     def _on_arrival(self, i: int) -> None:
         self._status[i] = CavStatus.EXITED  # reached the road's end
@@ -405,8 +402,7 @@ class HighwayMergeEnv(SumoTask):
         return VEHICLE_COLOURS["hdv"] if k >= self.n_cavs else VEHICLE_COLOURS[self._cav_vtype[k]]
 
     def _caption(self) -> str:
-        import libsumo
-
+        sumo = self.sumo
         done = int(np.sum(self._status == CavStatus.EXITED))
-        return (f"t = {libsumo.simulation.getTime():5.1f} s   at the road's end: {done}   "
+        return (f"t = {sumo.simulation.getTime():5.1f} s   at the road's end: {done}   "
                 f"collisions: {self._collisions}   return: {self._return:.1f}")

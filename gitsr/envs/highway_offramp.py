@@ -91,9 +91,11 @@ class HighwayOffRampEnv(SumoTask):
     (collisions involving a CAV), ``mean_speed`` (m/s over all CAV steps) and
     ``return``. ``info["cav_status"]`` gives each CAV's :class:`CavStatus` every step.
 
-    **libsumo** runs one simulation per process: resetting a second env while
-    another one's simulation is open raises ``RuntimeError``; run further envs in other processes
-    (e.g. ``gymnasium.vector.AsyncVectorEnv``). ``close`` is idempotent.
+    **More than one env in a process.** libsumo runs one simulation per process: the first env
+    takes it, and with ``sumo_backend="auto"`` (the default) each further open env drives a SUMO
+    process of its own over TraCI, so gymnasium's ``SyncVectorEnv`` and its env checker, SB3's
+    ``DummyVecEnv`` and PettingZoo's seed test work as they are. ``sumo_backend="libsumo"`` refuses
+    a second env instead. ``close`` is idempotent and ends the env's SUMO.
 
     Every numeric argument is checked first (finite, an integer where a count, in the range of
     ``HighwayOffRampEnv.NUMBERS``), with a ``ValueError`` naming it, before a road is built or
@@ -144,6 +146,12 @@ class HighwayOffRampEnv(SumoTask):
             are refused with ``ValueError``.
         render_mode: ``None`` (default) or ``"rgb_array"``: :meth:`render` returns a top-down
             frame of the road (HDVs green, CAVs coloured by their exit, collisions marked).
+        sumo_backend: how the env reaches SUMO. ``"libsumo"``: SUMO inside this process, the
+            fastest, and one simulation per process (a second env is refused while the first is
+            open). ``"traci"``: a SUMO process of the env's own over a TraCI connection on a
+            loopback port, any number per process, slower per step (``benchmarks/env_step.py``).
+            ``"auto"`` (default): libsumo where no other open env of this process holds it, else
+            TraCI; an env keeps the backend it started on until it is closed.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
@@ -181,12 +189,13 @@ class HighwayOffRampEnv(SumoTask):
         network_cache: str | os.PathLike | None = None,
         sumo_args: Sequence[str] = (),
         render_mode: str | None = None,
+        sumo_backend: str = "auto",
     ) -> None:
         super().__init__()
         check_numbers(self.NUMBERS, locals())
         self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                           accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                          cav_safety, action_mask)
+                          cav_safety, action_mask, sumo_backend)
         exits = tuple(float(x) for x in exits)
         if not exits:
             raise ValueError("exits must give at least one off-ramp position, got none")
@@ -228,17 +237,15 @@ class HighwayOffRampEnv(SumoTask):
 
     def _add_routes(self) -> None:
         """Routes from every main edge: along the road, and onto each later ramp."""
-        import libsumo
-
+        sumo = self.sumo
         net = self.network
         for k in range(len(net.main_edges)):
-            libsumo.route.add(f"main_from{k}", net.main_route(k))
+            sumo.route.add(f"main_from{k}", net.main_route(k))
             for e in range(k + 1, len(net.exits) + 1):
-                libsumo.route.add(f"exit{e}_from{k}", net.exit_route(e, k))
+                sumo.route.add(f"exit{e}_from{k}", net.exit_route(e, k))
 
     def _add_vehicle(self, dep: Departure) -> None:
-        import libsumo
-
+        sumo = self.sumo
         edge, pos = (0, None) if dep.x is None else self.network.locate(dep.x)
         if dep.kind == "cav" and self.cav_control == "sumo":
             route = f"exit{self.cav_exits[dep.index]}_from{edge}"
@@ -248,7 +255,7 @@ class HighwayOffRampEnv(SumoTask):
             route = f"main_from{edge}"
         vtype = f"cav{self.cav_exits[dep.index]}" if dep.kind == "cav" else "hdv"
         try:
-            libsumo.vehicle.add(f"{dep.kind}{dep.index}", route, typeID=vtype, depart=repr(float(dep.time)),
+            sumo.vehicle.add(f"{dep.kind}{dep.index}", route, typeID=vtype, depart=repr(float(dep.time)),
                                 departLane=str(dep.lane), departPos="base" if pos is None else repr(pos),
                                 departSpeed=repr(float(self._depart_speed(dep))))
         except Exception as exc:
@@ -266,13 +273,12 @@ class HighwayOffRampEnv(SumoTask):
         # SUMO moves before it changes lanes: the lane now decides the diverge; a wrong-lane
         # vehicle routed onto the ramp would stop there for good, so route it along its lane
         if edge is not None:
-            import libsumo
-
+            sumo = self.sumo
             net = self.network
             ramp = edge == self.cav_exits[i] - 1 and lane == 0
             if ramp != self._to_ramp[i]:
                 route = net.exit_route(self.cav_exits[i], edge) if ramp else net.main_route(edge)
-                libsumo.vehicle.setRoute(vid, route)
+                sumo.vehicle.setRoute(vid, route)
                 self._to_ramp[i] = ramp
 
     def _lane_row(self, k: int, vid: str, lane_id: str) -> int | None:
@@ -305,8 +311,7 @@ class HighwayOffRampEnv(SumoTask):
         return VEHICLE_COLOURS["hdv"] if k >= self.n_cavs else VEHICLE_COLOURS[self.cav_exits[k]]
 
     def _caption(self) -> str:
-        import libsumo
-
+        sumo = self.sumo
         exited = int(np.sum(self._status == CavStatus.EXITED))
-        return (f"t = {libsumo.simulation.getTime():5.1f} s   exited by their ramp: {exited}   "
+        return (f"t = {sumo.simulation.getTime():5.1f} s   exited by their ramp: {exited}   "
                 f"collisions: {self._collisions}   return: {self._return:.1f}")

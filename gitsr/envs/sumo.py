@@ -1,5 +1,6 @@
-"""The task-independent SUMO core: the process's libsumo session, scenario departures, the bulk
-state read, and road networks built from plain XML with netconvert (cached on disk)."""
+"""The task-independent SUMO core: the simulation an env drives (this process's libsumo, or a SUMO process
+of its own over TraCI), scenario departures, the bulk state read, and road networks built from plain XML
+with netconvert (cached on disk)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from typing import Any, Callable, ClassVar, Sequence
 
 from gitsr.envs.arguments import Number, check_numbers
 
-__all__ = ["SumoError", "SumoSession", "Departure", "sumo_home", "netconvert", "write_plain_xml", "cached_build",
+__all__ = ["SumoError", "BACKENDS", "LibsumoSession", "TraciSession", "open_session",
+           "Departure", "sumo_home", "netconvert", "write_plain_xml", "cached_build",
            "default_cache_root", "STATE_VARS"]
 
 
@@ -27,14 +29,8 @@ def sumo_home() -> str:
     return sumo.SUMO_HOME
 
 
-def _libsumo():
-    import libsumo
-
-    return libsumo
-
-
 def _state_vars() -> tuple[int, ...]:
-    from libsumo import constants as tc
+    from traci import constants as tc  # the same codes as libsumo's
 
     return (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LANE_ID)
 
@@ -42,75 +38,176 @@ def _state_vars() -> tuple[int, ...]:
 #: what the one bulk read per step returns for every vehicle: position (x, y), speed, lane id
 STATE_VARS = ("position", "speed", "lane_id")
 
+#: how an env reaches SUMO (the ``sumo_backend`` argument of every task)
+BACKENDS = ("auto", "libsumo", "traci")
 
-class SumoSession:
-    """The process's one libsumo simulation and the env that owns it.
 
-    libsumo holds one simulation per process: a second env that loaded its scenario would
-    silently take over the first one's. An env :meth:`claim` s the session before it loads;
-    a claim while another open env owns it raises ``RuntimeError``; :meth:`release` (on the
-    owner's ``close``) closes the simulation and frees the session.
+class _Session:
+    """The SUMO simulation an env drives and the API it drives it by (``api``: ``.vehicle``, ``.simulation``,
+    ``.route``, ``.edge``, ``simulationStep`` — the libsumo module and a TraCI connection have the same)."""
+
+    backend: str
+    api: Any
+
+    def load(self, options: Sequence[str]) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def subscribe(self, vid: str) -> None:
+        """Add a departed vehicle to the bulk read."""
+        self.api.vehicle.subscribe(vid, _state_vars())
+
+    def read(self) -> dict[str, tuple[tuple[float, float], float, str]]:
+        """The one bulk read of a step: vehicle id -> ``((x, y), speed, lane id)``."""
+        pos, speed, lane = _state_vars()
+        return {vid: (res[pos], res[speed], res[lane]) for vid, res in self.api.vehicle.getAllSubscriptionResults().items()}
+
+
+class LibsumoSession(_Session):
+    """This process's in-process SUMO (libsumo): the fastest way to SUMO, and one simulation per process.
+
+    A second env that loaded its scenario into it would silently take over the first one's, so an env
+    claims it on creating the session; a claim while another open env holds it raises ``RuntimeError``, and
+    :meth:`close` (on the holder's ``close``) closes the simulation and frees it.
     """
 
-    _owner: "weakref.ref | None" = None
-    _running = False
+    backend = "libsumo"
+    _owner: ClassVar[weakref.ref | None] = None
+    _running: ClassVar[bool] = False
 
-    @classmethod
-    def claim(cls, env) -> None:
-        other = cls._owner() if cls._owner is not None else None
-        if other is not None and other is not env and not getattr(other, "_closed", True):
+    def __init__(self, env) -> None:
+        other = self.holder()
+        if other is not None and other is not env:
             raise RuntimeError(
-                f"another {type(other).__name__} is running in this process; libsumo runs one simulation per "
-                "process, so a second env would silently take over the first one's simulation. Close the "
-                "first env, or run each env in its own process (e.g. gymnasium.vector.AsyncVectorEnv)."
-            )
-        cls._owner = weakref.ref(env)
+                f"another {type(other).__name__} is running on this process's libsumo; libsumo runs one simulation "
+                "per process, so a second env would silently take over the first one's simulation. Close the first "
+                "env, give this one sumo_backend='traci' (or 'auto', the default) to run it on a SUMO process of its "
+                "own, or run each env in its own process (e.g. gymnasium.vector.AsyncVectorEnv).")
+        LibsumoSession._owner = weakref.ref(env)
+        import libsumo
 
-    @classmethod
-    def owns(cls, env) -> bool:
-        return cls._owner is not None and cls._owner() is env
+        self.api = libsumo
+        self._env = weakref.ref(env)
 
-    @classmethod
-    def load(cls, options: Sequence[str]) -> None:
+    @staticmethod
+    def holder() -> Any:
+        """The open env that holds this process's libsumo, or ``None``."""
+        env = LibsumoSession._owner() if LibsumoSession._owner is not None else None
+        return env if env is not None and not getattr(env, "_closed", True) else None
+
+    def load(self, options: Sequence[str]) -> None:
         """Start SUMO with ``options``, or load them into the running simulation."""
-        libsumo = _libsumo()
+        libsumo = self.api
         try:
-            if cls._running:
+            if LibsumoSession._running:
                 libsumo.load(list(options))
             else:
                 libsumo.start(["sumo", *options])
-                cls._running = True
+                LibsumoSession._running = True
         except Exception as exc:  # libsumo raises its own TraCIException / FatalTraCIError
-            if cls._running:  # a failed load leaves no simulation: start afresh next time
+            if LibsumoSession._running:  # a failed load leaves no simulation: start afresh next time
                 try:
                     libsumo.close()
                 except Exception:
                     pass
-                cls._running = False
+                LibsumoSession._running = False
             raise SumoError(f"SUMO failed to load the scenario (its own message is on stderr): {exc}") from exc
 
-    @classmethod
-    def release(cls, env) -> None:
-        if not cls.owns(env):
+    def close(self) -> None:
+        if LibsumoSession._owner is None or LibsumoSession._owner() is not self._env():
             return
-        if cls._running:
+        if LibsumoSession._running:
             try:
-                _libsumo().close()
+                self.api.close()
             finally:
-                cls._running = False
-        cls._owner = None
+                LibsumoSession._running = False
+        LibsumoSession._owner = None
+
+
+class TraciSession(_Session):
+    """A SUMO process of the env's own, driven over a TraCI connection on a loopback port: any number of
+    envs in one process, at the cost of a socket round trip per call (``benchmarks/env_step.py``)."""
+
+    backend = "traci"
+
+    def __init__(self) -> None:
+        self.api: Any = None
+        self._proc: subprocess.Popen | None = None
+        self._stderr: Any = None
+        self._finalizer: Any = None
+
+    def load(self, options: Sequence[str]) -> None:
+        try:
+            if self.api is None:
+                self._start(options)
+            else:
+                self.api.load(list(options))
+        except Exception as exc:  # traci's TraCIException / FatalTraCIError, OSError
+            reason = self._reason()
+            self.close()  # a failed load leaves no simulation: start afresh next time
+            raise SumoError(f"SUMO failed to load the scenario: {reason or exc}") from exc
+
+    def _start(self, options: Sequence[str]) -> None:
+        import contextlib
+        import io
+        import tempfile
+
+        import sumolib
+        import traci
+
+        port = sumolib.miscutils.getFreeSocketPort()
+        self._stderr = tempfile.TemporaryFile(mode="w+")  # SUMO's own reason, should it refuse
+        self._proc = subprocess.Popen([os.path.join(sumo_home(), "bin", "sumo"), *options, "--remote-port", str(port)],
+                                      stdout=subprocess.DEVNULL, stderr=self._stderr,
+                                      env={**os.environ, "SUMO_HOME": sumo_home()})
+        with contextlib.redirect_stdout(io.StringIO()):  # traci prints each retry while SUMO opens its port
+            self.api = traci.connect(port, numRetries=200, proc=self._proc, waitBetweenRetries=0.025)
+        self._finalizer = weakref.finalize(self, TraciSession._shutdown, self.api, self._proc, self._stderr)
+
+    def _reason(self) -> str:
+        if self._stderr is None:
+            return ""
+        if self._proc is not None:
+            try:
+                self._proc.wait(timeout=5)  # SUMO exits on an error it reports
+            except subprocess.TimeoutExpired:
+                pass
+        self._stderr.seek(0)
+        return " ".join(self._stderr.read().split())[-1000:]
 
     @staticmethod
-    def subscribe(vid: str) -> None:
-        """Add a departed vehicle to the bulk read."""
-        _libsumo().vehicle.subscribe(vid, _state_vars())
+    def _shutdown(api, proc, stderr) -> None:
+        try:
+            api.close()
+        except Exception:
+            pass
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if stderr is not None:
+            stderr.close()
 
-    @staticmethod
-    def read() -> dict[str, tuple[tuple[float, float], float, str]]:
-        """The one bulk read of a step: vehicle id -> ``((x, y), speed, lane id)``."""
-        pos, speed, lane = _state_vars()
-        return {vid: (res[pos], res[speed], res[lane])
-                for vid, res in _libsumo().vehicle.getAllSubscriptionResults().items()}
+    def close(self) -> None:
+        if self._finalizer is not None:
+            self._finalizer()
+        elif self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+        self.api, self._proc, self._stderr, self._finalizer = None, None, None, None
+
+
+def open_session(env, backend: str, current: _Session | None) -> _Session:
+    """The session ``env`` drives its next episode on: ``current`` while it is still usable; otherwise
+    ``libsumo`` (refused while another open env holds it), ``traci``, or with ``auto`` libsumo where no
+    other open env holds it, else TraCI."""
+    if current is not None and (current.backend == "traci" or LibsumoSession.holder() in (None, env)):
+        return current
+    holder = LibsumoSession.holder()
+    if backend == "libsumo" or (backend == "auto" and holder in (None, env)):
+        return LibsumoSession(env)
+    return TraciSession()
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 A task (one file, e.g. ``highway_offramp.py``) subclasses :class:`SumoTask` and gives its
 road, routes, random departures, where each vehicle may start, how its CAVs are steered, what
 ends a CAV (exit, failure), its reward terms and its render caption. Everything else is
-here: the libsumo session, loading and seeding, the CAVs' action semantics, collisions and
+here: the SUMO session (libsumo, or TraCI), loading and seeding, the CAVs' action semantics, collisions and
 arrivals, the one bulk state read per step, the observation, the reward as a weighted sum of
 named terms, the metrics, rendering, copies refused.
 """
@@ -24,7 +24,7 @@ from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, N_ACTIONS, N_LAT, split
 from gitsr.envs.masking import action_mask
 from gitsr.envs.network import VEHICLE_LENGTH
 from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
-from gitsr.envs.sumo import Departure, SumoSession
+from gitsr.envs.sumo import BACKENDS, Departure, open_session
 
 __all__ = ["SumoTask", "CavStatus", "CAV_SAFETY_MODES", "OWNED_SUMO_OPTIONS", "COMMON_NUMBERS", "sumo_lane_index"]
 
@@ -101,7 +101,7 @@ class SumoTask(gym.Env):
     # ------------------------------------------------------------------ set-up
     def _common_args(self, n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
                      accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                     cav_safety: str = "off", action_mask: bool = False) -> None:
+                     cav_safety: str = "off", action_mask: bool = False, sumo_backend: str = "auto") -> None:
         # the numbers were checked by the task's check_numbers(self.NUMBERS, ...); what remains relates them
         for name, speed in (("hdv_depart_speed", hdv_depart_speed), ("cav_depart_speed", cav_depart_speed)):
             if speed > v_max:
@@ -133,6 +133,10 @@ class SumoTask(gym.Env):
         self.masks_actions = action_mask
         self.sumo_args = tuple(str(a) for a in sumo_args)
         self.render_mode = render_mode
+        if sumo_backend not in BACKENDS:
+            raise ValueError(f"sumo_backend must be one of {list(BACKENDS)}, got {sumo_backend!r}")
+        self.sumo_backend = sumo_backend
+        self._session: Any = None
         self._closed = False
 
     def _setup(self, geometry: SceneGeometry) -> None:
@@ -158,9 +162,10 @@ class SumoTask(gym.Env):
         raise TypeError(self._no_copy())
 
     def _no_copy(self) -> str:
-        return (f"{type(self).__name__} cannot be copied or pickled: it drives this process's one libsumo "
-                "simulation, which a copy would share. Create another env from the same arguments in its own "
-                "process instead (e.g. gymnasium.vector.AsyncVectorEnv with a factory function).")
+        return (f"{type(self).__name__} cannot be copied or pickled: it drives a live SUMO simulation (this "
+                "process's libsumo, or a TraCI connection), which a copy would share. Create another env from the "
+                "same arguments instead (in this process with sumo_backend='traci' or 'auto', or in another one, "
+                "e.g. gymnasium.vector.AsyncVectorEnv with a factory function).")
 
     # ------------------------------------------------------------------ the task's hooks
     def _draw_departures(self) -> list[Departure]:
@@ -288,16 +293,16 @@ class SumoTask(gym.Env):
         self._collisions = 0
         self._speed_sum = 0.0
         self._cav_steps = 0
-        libsumo = _libsumo()
+        sumo = self.sumo
         for _ in range(int(np.ceil((self.depart_window + 60.0) / self.step_length))):
-            libsumo.simulationStep()
+            sumo.simulationStep()
             self._after_sumo_step()
             if (self._status == CavStatus.DRIVING).any():
                 break
         else:
             raise RuntimeError("no CAV could enter the road within the departure window + 60 s")
         self._needs_reset = False
-        return self._observe(), {"cav_status": self._status.copy(), "time": libsumo.simulation.getTime()}
+        return self._observe(), {"cav_status": self._status.copy(), "time": sumo.simulation.getTime()}
 
     def draw_scenario(self, seed: int) -> tuple[list[str], list[Departure]]:
         """What ``reset(seed=seed)`` loads: SUMO's options (with the ``--seed`` drawn from the episode
@@ -310,10 +315,11 @@ class SumoTask(gym.Env):
         return self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))), departures
 
     def load_scenario(self, options: list[str], departures: list[Departure]) -> None:
-        """Claim the process's libsumo session, load SUMO with ``options`` and add the task's routes and
-        the ``departures``; the env's own per-step state is not touched (``reset`` does that)."""
-        SumoSession.claim(self)
-        SumoSession.load(options)
+        """Open the env's SUMO session (:func:`gitsr.envs.sumo.open_session`: by ``sumo_backend``), load SUMO
+        with ``options`` and add the task's routes and the ``departures``; the env's own per-step state is not
+        touched (``reset`` does that)."""
+        self._session = open_session(self, self.sumo_backend, self._session)
+        self._session.load(options)
         self._add_routes()
         for dep in departures:
             self._add_vehicle(dep)
@@ -327,8 +333,8 @@ class SumoTask(gym.Env):
         action = self._check_action(action)
         if self.cav_control == "agent":
             self._apply(action)
-        libsumo = _libsumo()
-        libsumo.simulationStep()
+        sumo = self.sumo
+        sumo.simulationStep()
         n_collisions = self._after_sumo_step()
         self._t += 1
 
@@ -346,7 +352,7 @@ class SumoTask(gym.Env):
         truncated = not terminated and self._t >= self.max_episode_steps
         info = {**{f"reward_{name}": value for name, value in terms.items()},
                 "collisions": n_collisions, "cav_status": self._status.copy(),
-                "time": libsumo.simulation.getTime()}
+                "time": sumo.simulation.getTime()}
         cav_terms = self._cav_reward_terms(self._collided)
         if cav_terms is not None:
             cav_reward = np.zeros(self.n_cavs)
@@ -413,7 +419,9 @@ class SumoTask(gym.Env):
             return
         self._closed = True
         self._needs_reset = True
-        SumoSession.release(self)
+        if self._session is not None:
+            self._session.close()
+            self._session = None
 
     # ------------------------------------------------------------------ scenario
     def _check_departures(self, departures) -> list[Departure]:
@@ -469,7 +477,7 @@ class SumoTask(gym.Env):
     def _apply(self, action: list[int]) -> None:
         """Each driving CAV's action: a lane change within the step (none inside a junction or off
         the road), and its speed changed by ``accel``/``decel`` times the step, within ``[0, v_max]``."""
-        libsumo = _libsumo()
+        sumo = self.sumo
         state, status, v_max = self._state, self._status, self.network.v_max
         dv = (self.accel * self.step_length, 0.0, -self.decel * self.step_length)
         speeds = state.v.tolist()
@@ -480,20 +488,20 @@ class SumoTask(gym.Env):
             lat, lon = split(a)
             target = self._change_target(i, lat)
             if target is not None:
-                libsumo.vehicle.changeLane(vid, target, self.step_length)
-            libsumo.vehicle.setSpeed(vid, min(max(speeds[i] + dv[lon], 0.0), v_max))
+                sumo.vehicle.changeLane(vid, target, self.step_length)
+            sumo.vehicle.setSpeed(vid, min(max(speeds[i] + dv[lon], 0.0), v_max))
             lane_id = self._lane_id[i]
             edge = self._lane_edge(lane_id)
             self._steer(i, vid, sumo_lane_index(lane_id) if edge is not None else None, edge)
 
     def _after_sumo_step(self) -> int:
         """Collisions, arrivals, departures and the bulk state read; returns CAV collisions."""
-        libsumo = _libsumo()
+        sumo, session = self.sumo, self._session
         status, slot, C = self._status, self._slot, self.n_cavs
         n_collisions = 0
         self._collided = np.zeros(C, np.int64)
         # collisions first: with --collision.action remove a crashed vehicle is also "arrived"
-        for col in libsumo.simulation.getCollisions():
+        for col in sumo.simulation.getCollisions():
             hit = [slot[v] for v in (col.collider, col.victim) if v in slot and slot[v] < C]
             if hit:
                 n_collisions += 1
@@ -502,26 +510,26 @@ class SumoTask(gym.Env):
                 both = [slot[v] for v in (col.collider, col.victim) if v in slot]
                 self._crashes.append((float(self._state.x[both].mean()), float(self._y[both].mean())))
         self._collisions += n_collisions
-        for vid in libsumo.simulation.getArrivedIDList():
+        for vid in sumo.simulation.getArrivedIDList():
             k = slot[vid]
             if k < C and status[k] == CavStatus.DRIVING:
                 self._on_arrival(k)
-        for vid in libsumo.simulation.getDepartedIDList():
+        for vid in sumo.simulation.getDepartedIDList():
             self._awaited.pop(vid, None)
-            SumoSession.subscribe(vid)
+            session.subscribe(vid)
             k = slot[vid]
             if k < C:
                 status[k] = CavStatus.DRIVING
                 if self.cav_control == "agent":
                     speed_mode, lane_change_mode = CAV_SAFETY_MODES[self.cav_safety]
-                    libsumo.vehicle.setLaneChangeMode(vid, lane_change_mode)
-                    libsumo.vehicle.setSpeedMode(vid, speed_mode)
+                    sumo.vehicle.setLaneChangeMode(vid, lane_change_mode)
+                    sumo.vehicle.setSpeedMode(vid, speed_mode)
 
         if self._awaited:
-            self._warn_delayed(libsumo.simulation.getTime())
+            self._warn_delayed(sumo.simulation.getTime())
         lane_ids = self._lane_id
         slots, xs, ys, vs, lanes = [], [], [], [], []
-        for vid, (pos, speed, lane_id) in SumoSession.read().items():
+        for vid, (pos, speed, lane_id) in session.read().items():
             k = slot[vid]
             lane = self._lane_row(k, vid, lane_id)
             if lane is None:
@@ -541,6 +549,14 @@ class SumoTask(gym.Env):
         state.lane[slots] = lanes
         return n_collisions
 
+    @property
+    def sumo(self) -> Any:
+        """The API of the simulation this env drives: the ``libsumo`` module or a TraCI connection (the same
+        domains: ``.vehicle``, ``.simulation``, ``.route``, ...); tasks and tests call SUMO through it."""
+        if self._session is None or self._session.api is None:
+            raise RuntimeError("this env has no SUMO simulation: call reset() first")
+        return self._session.api
+
     def _warn_delayed(self, now: float) -> None:
         """Warn once of each hand-made departure SUMO has not inserted a step after its time."""
         import warnings
@@ -553,20 +569,13 @@ class SumoTask(gym.Env):
 
     def _remove(self, vid: str) -> None:
         """Take a done vehicle out of the simulation (and of the bulk read: SUMO's next step would fail)."""
-        libsumo = _libsumo()
-        libsumo.vehicle.unsubscribe(vid)
-        libsumo.vehicle.remove(vid)
+        self.sumo.vehicle.unsubscribe(vid)
+        self.sumo.vehicle.remove(vid)
 
 
 def sumo_lane_index(lane_id: str) -> int:
     """SUMO's index of a lane from its id (``<edge>_<index>``; 0 is the rightmost lane of its edge)."""
     return int(lane_id.rsplit("_", 1)[1])
-
-
-def _libsumo():
-    import libsumo
-
-    return libsumo
 
 
 def cache_folder(network_cache: str | os.PathLike | None) -> Path:

@@ -251,7 +251,7 @@ def test_sumo_failure_is_reported_and_recovered(make_env):
 def test_second_live_env_raises_and_close_is_idempotent(make_env):
     first = make_env()
     first.reset(seed=0)
-    second = make_env()
+    second = make_env(sumo_backend="libsumo")  # asks for libsumo itself: refused while the first holds it
     with pytest.raises(RuntimeError, match="one simulation per process"):
         second.reset(seed=0)
     first.step([KEEP] * 4)  # the first one's simulation is untouched
@@ -276,7 +276,7 @@ def test_thousand_resets_do_not_grow_memory(make_env):
 
 def test_closing_the_first_env_lets_a_refused_second_one_run():
     """Through gym.make, as users build it: a refused first reset must not break the env's later steps."""
-    first, second = gym.make(gitsr.ENV_ID), gym.make(gitsr.ENV_ID)
+    first, second = gym.make(gitsr.ENV_ID), gym.make(gitsr.ENV_ID, sumo_backend="libsumo")
     try:
         first.reset(seed=0)
         with pytest.raises(RuntimeError, match="one simulation per process"):
