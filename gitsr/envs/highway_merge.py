@@ -13,7 +13,7 @@ from gitsr.envs.network import VEHICLE_LENGTH, write_vtypes
 from gitsr.envs.observation import SceneGeometry, speed_term
 from gitsr.envs.sumo import Departure, cached_build, netconvert, write_plain_xml
 from gitsr.envs.arguments import NON_NEGATIVE, POSITIVE, REAL, Number, check_numbers
-from gitsr.envs.task import COMMON_NUMBERS, CavStatus, SumoTask, cache_folder
+from gitsr.envs.task import COMMON_NUMBERS, EXITED, LEFT_END, SumoTask, cache_folder
 
 __all__ = ["HighwayMergeEnv", "MergeRoad", "build_merge_road"]
 
@@ -371,7 +371,7 @@ class HighwayMergeEnv(SumoTask):
         if k < self.n_cavs:
             road = self.network
             if lane_id == "main1_0" and self._lane_pos(vid) >= road.accel_end - road.edge_start["main1"] - _END_MARGIN:
-                self._status[k] = CavStatus.LEFT_END  # at the end of the acceleration lane: could not merge
+                self._status[k] = LEFT_END  # at the end of the acceleration lane: could not merge
                 self._remove(vid)
                 return None
             # a merge is a ramp CAV leaving row 0 for the main road: one placed on the main road never merges
@@ -384,7 +384,7 @@ class HighwayMergeEnv(SumoTask):
         return self.sumo.vehicle.getLanePosition(vid)
 
     def _on_arrival(self, i: int) -> None:
-        self._status[i] = CavStatus.EXITED  # reached the road's end
+        self._status[i] = EXITED  # reached the road's end
 
     def _reward_terms(self, n_collisions: int) -> dict[str, float]:
         return {"speed": speed_term(self._state, self.geometry), "collision": -float(n_collisions),
@@ -403,6 +403,6 @@ class HighwayMergeEnv(SumoTask):
 
     def _caption(self) -> str:
         sumo = self.sumo
-        done = int(np.sum(self._status == CavStatus.EXITED))
+        done = int(np.sum(self._status == EXITED))
         return (f"t = {sumo.simulation.getTime():5.1f} s   at the road's end: {done}   "
                 f"collisions: {self._collisions}   return: {self._return:.1f}")

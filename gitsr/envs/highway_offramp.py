@@ -11,7 +11,7 @@ from gitsr.envs.network import RoadNetwork, cached_network, write_vtypes
 from gitsr.envs.observation import SceneGeometry, cav_reward_terms, reward_terms
 from gitsr.envs.sumo import Departure
 from gitsr.envs.arguments import POSITIVE, REAL, Number, check_numbers
-from gitsr.envs.task import COMMON_NUMBERS, CavStatus, SumoTask, cache_folder
+from gitsr.envs.task import COMMON_NUMBERS, EXITED, CavStatus, SumoTask, cache_folder
 
 __all__ = ["HighwayOffRampEnv", "Departure", "CavStatus"]
 
@@ -286,7 +286,7 @@ class HighwayOffRampEnv(SumoTask):
         if lane is not None:
             return lane
         if k < self.n_cavs and self.network.ramp_lane.get(lane_id) == self.cav_exits[k]:
-            self._status[k] = CavStatus.EXITED  # on its own ramp: done, off the road
+            self._status[k] = EXITED  # on its own ramp: done, off the road
             self._remove(vid)
             return None
         raise RuntimeError(f"{vid} is on lane {lane_id!r}, neither the main road nor its own ramp")
@@ -294,13 +294,13 @@ class HighwayOffRampEnv(SumoTask):
     def _reward_terms(self, n_collisions: int) -> dict[str, float]:
         r_speed, r_coll, r_int = reward_terms(self._state, self.geometry, self._exit_x, n_collisions,
                                               self.intention_length)
-        n_exited = int(np.count_nonzero(self._status == CavStatus.EXITED))
+        n_exited = int(np.count_nonzero(self._status == EXITED))
         r_success, self._n_exited = float(n_exited - self._n_exited), n_exited
         return {"speed": r_speed, "collision": r_coll, "intention": r_int, "success": r_success}
 
     def _cav_reward_terms(self, collided: np.ndarray) -> dict[str, np.ndarray]:
         terms = cav_reward_terms(self._state, self.geometry, self._exit_x, collided, self.intention_length)
-        exited = self._status == CavStatus.EXITED
+        exited = self._status == EXITED
         terms["success"] = (exited & ~self._was_exited).astype(np.float64)
         self._was_exited = exited
         return terms
@@ -312,6 +312,6 @@ class HighwayOffRampEnv(SumoTask):
 
     def _caption(self) -> str:
         sumo = self.sumo
-        exited = int(np.sum(self._status == CavStatus.EXITED))
+        exited = int(np.sum(self._status == EXITED))
         return (f"t = {sumo.simulation.getTime():5.1f} s   exited by their ramp: {exited}   "
                 f"collisions: {self._collisions}   return: {self._return:.1f}")

@@ -57,6 +57,10 @@ class CavStatus(IntEnum):
     ABSENT = 5  #: not in this episode's hand-made scenario (not counted in the metrics)
 
 
+# CavStatus codes as plain ints for the per-step NumPy work: comparing an array with an IntEnum member costs
+# NumPy several failed attribute look-ups on the enum class (about 20 us a step of 200, measured)
+PENDING, DRIVING, EXITED, COLLIDED, LEFT_END, ABSENT = (int(s) for s in CavStatus)
+
 #: What each numeric argument every task has may be (a task's ``NUMBERS`` adds its own): checked, all in one
 #: place, first thing in the task's constructor. The bounds past "finite and positive" keep an episode
 #: finite: SUMO's time resolution is 1 ms, and ``reset`` steps through the whole departure window.
@@ -229,7 +233,7 @@ class SumoTask(gym.Env):
 
     def _on_arrival(self, i: int) -> None:
         """CAV ``i`` arrived (left SUMO by its route's end) while driving."""
-        self._status[i] = CavStatus.LEFT_END
+        self._status[i] = LEFT_END
 
     def _reward_terms(self, n_collisions: int) -> dict[str, float]:
         raise NotImplementedError
@@ -280,8 +284,8 @@ class SumoTask(gym.Env):
         self.load_scenario(self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))), departures)
 
         C = self.n_cavs
-        self._status = np.full(C, CavStatus.ABSENT, np.int64)
-        self._status[[d.index for d in departures if d.kind == "cav"]] = CavStatus.PENDING
+        self._status = np.full(C, ABSENT, np.int64)
+        self._status[[d.index for d in departures if d.kind == "cav"]] = PENDING
         self._reset_task()
         self._lane_id = [""] * self.n_vehicles
         self._state = VehicleState.empty(self.n_vehicles)
@@ -297,7 +301,7 @@ class SumoTask(gym.Env):
         for _ in range(int(np.ceil((self.depart_window + 60.0) / self.step_length))):
             sumo.simulationStep()
             self._after_sumo_step()
-            if (self._status == CavStatus.DRIVING).any():
+            if (self._status == DRIVING).any():
                 break
         else:
             raise RuntimeError("no CAV could enter the road within the departure window + 60 s")
@@ -348,7 +352,7 @@ class SumoTask(gym.Env):
         self._speed_sum += terms["speed"] * self.network.v_max * n_present
         self._cav_steps += n_present
 
-        terminated = bool(self._status.min() >= CavStatus.EXITED)  # every CAV done or absent
+        terminated = bool(self._status.min() >= EXITED)  # every CAV done or absent
         truncated = not terminated and self._t >= self.max_episode_steps
         info = {**{f"reward_{name}": value for name, value in terms.items()},
                 "collisions": n_collisions, "cav_status": self._status.copy(),
@@ -375,7 +379,7 @@ class SumoTask(gym.Env):
         lane changes that exist, gaps that are safe; keep lane and decelerate is always allowed)."""
         can_change = np.zeros((self.n_cavs, N_LAT), bool)
         can_change[:, LAT_KEEP] = True
-        for i in np.flatnonzero(self._status == CavStatus.DRIVING):
+        for i in np.flatnonzero(self._status == DRIVING):
             for lat, change in LANE_CHANGE.items():
                 if change:
                     can_change[i, lat] = self._change_target(int(i), lat) is not None
@@ -385,7 +389,7 @@ class SumoTask(gym.Env):
     def episode_metrics(self) -> dict[str, float]:
         """The paper's four metrics of the episode so far."""
         return {
-            "success_rate": float(np.mean(self._status[self._status != CavStatus.ABSENT] == CavStatus.EXITED)),
+            "success_rate": float(np.mean(self._status[self._status != ABSENT] == EXITED)),
             "collisions": float(self._collisions),
             "mean_speed": self._speed_sum / self._cav_steps if self._cav_steps else 0.0,
             "return": float(self._return),
@@ -482,7 +486,7 @@ class SumoTask(gym.Env):
         dv = (self.accel * self.step_length, 0.0, -self.decel * self.step_length)
         speeds = state.v.tolist()
         for i, a in enumerate(action):
-            if status[i] != CavStatus.DRIVING:
+            if status[i] != DRIVING:
                 continue  # absent CAVs ignore their actions
             vid = self._ids[i]
             lat, lon = split(a)
@@ -505,21 +509,21 @@ class SumoTask(gym.Env):
             hit = [slot[v] for v in (col.collider, col.victim) if v in slot and slot[v] < C]
             if hit:
                 n_collisions += 1
-                status[hit] = CavStatus.COLLIDED
+                status[hit] = COLLIDED
                 self._collided[hit] += 1
                 both = [slot[v] for v in (col.collider, col.victim) if v in slot]
                 self._crashes.append((float(self._state.x[both].mean()), float(self._y[both].mean())))
         self._collisions += n_collisions
         for vid in sumo.simulation.getArrivedIDList():
             k = slot[vid]
-            if k < C and status[k] == CavStatus.DRIVING:
+            if k < C and status[k] == DRIVING:
                 self._on_arrival(k)
         for vid in sumo.simulation.getDepartedIDList():
             self._awaited.pop(vid, None)
             session.subscribe(vid)
             k = slot[vid]
             if k < C:
-                status[k] = CavStatus.DRIVING
+                status[k] = DRIVING
                 if self.cav_control == "agent":
                     speed_mode, lane_change_mode = CAV_SAFETY_MODES[self.cav_safety]
                     sumo.vehicle.setLaneChangeMode(vid, lane_change_mode)
