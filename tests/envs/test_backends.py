@@ -139,3 +139,18 @@ def test_pettingzoo_parallel_seed_test(env_id, tmp_path):
 
     # it makes two envs and steps them side by side: the same seed must give the same episode
     parallel_seed_test(lambda: CavParallelEnv(make(env_id, network_cache=tmp_path, n_hdvs=4, max_episode_steps=20)))
+
+
+def test_sb3_ppo_learns_through_a_dummy_vec_env_of_two(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    envs = DummyVecEnv([lambda: make(gitsr.ENV_ID, network_cache=tmp_path, **SMALL) for _ in range(2)])
+    try:
+        model = PPO("MultiInputPolicy", envs, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
+        model.learn(64)
+        backends = sorted(env._session.backend for env in envs.envs)
+        assert backends == ["libsumo", "traci"] and model.num_timesteps >= 64
+    finally:
+        envs.close()
