@@ -250,7 +250,9 @@ class SceneObservation:
             "scene_grid": spaces.Box(0.0, 1.0, (L, geo.scene_cells), np.float32),
             "scene_ego": spaces.Box(0, np.array([[L - 1, geo.scene_cells - 1]] * C), (C, 2), np.int64),
             "features": spaces.Box(0.0, np.tile(feat_high, (V, 1)), (V, n_features(L)), np.float32),
-            "adjacency": spaces.MultiBinary((V, V)),
+            # a Box, not MultiBinary((V, V)): same int8 0/1 values, and libraries that take only 1-D MultiBinary
+            # (TorchRL's spec conversion) take it
+            "adjacency": spaces.Box(0, 1, (V, V), np.int8),
             "vehicle_mask": spaces.MultiBinary(V),
             "cav_mask": spaces.MultiBinary(V),
             "agent_mask": spaces.MultiBinary(C),

@@ -150,7 +150,7 @@ class SumoTask(gym.Env):
         self.observation_space = self.observation.space
         if self.masks_actions:  # the observation keeps its keys and values; the mask is one more key
             self.observation_space = spaces.Dict({**self.observation.space.spaces,
-                                                  "action_mask": spaces.MultiBinary((self.n_cavs, N_ACTIONS))})
+                                                  "action_mask": spaces.Box(0, 1, (self.n_cavs, N_ACTIONS), np.int8)})
         self.action_space = spaces.MultiDiscrete(np.full(self.n_cavs, N_ACTIONS, np.int64))
         self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.step_length}
         self._renderer = self._make_renderer() if self.render_mode == "rgb_array" else None
