@@ -132,7 +132,11 @@ class HighwayOffRampEnv(SumoTask):
             ``"sumo"``: the agent's speed and lane-change commands are executed only as far as
             SUMO's own safety rules allow (speed mode 31, lane-change mode 512; see
             :data:`gitsr.envs.task.CAV_SAFETY_MODES`). A collision-free task is a different task:
-            report which setting a figure belongs to.
+            report which setting a figure belongs to. ``"shield"``: the joint action of all CAVs is made
+            safe before it is executed (:func:`gitsr.envs.shield.shield`: two CAVs into one gap and the
+            like; replaced actions by a documented priority and fallback order), and
+            ``info["executed_action"]`` ``(n_cavs,)`` and ``info["shield_replaced"]`` say what ran, so a
+            learner can store the executed actions.
         action_mask: add the key ``action_mask`` ``(n_cavs, 9)`` int8 to the observation: 1 where
             an action is allowed now (lane changes that exist and into gaps that are safe, by the
             rule and numbers of :mod:`gitsr.envs.masking`; keep lane and decelerate always is).

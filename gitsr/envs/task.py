@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from gitsr.envs.arguments import COUNT, NON_NEGATIVE, POSITIVE, REAL, Number
-from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, N_ACTIONS, N_LAT, split
+from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, LAT_LEFT, LAT_RIGHT, N_ACTIONS, N_LAT, N_LON, compose, split
 from gitsr.envs.masking import action_mask
 from gitsr.envs.network import VEHICLE_LENGTH
 from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
@@ -43,7 +43,9 @@ OWNED_SUMO_OPTIONS = frozenset({
 #: commands are executed only as far as SUMO's safety rules allow (speed mode 31: safe speed, bounded
 #: acceleration and deceleration, right of way; lane-change mode 512: SUMO still makes no lane change of its
 #: own, and a requested change waits until it respects the other drivers' speed and braking gaps).
-CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512)}
+#: "shield": SUMO's modes as for "off", and the joint action is made safe first by
+#: :func:`gitsr.envs.shield.shield` (the executed actions are in ``info["executed_action"]``).
+CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512), "shield": (0, 0)}
 
 
 class CavStatus(IntEnum):
@@ -157,6 +159,7 @@ class SumoTask(gym.Env):
         self._ids = [f"cav{i}" for i in range(self.n_cavs)] + [f"hdv{j}" for j in range(self.n_hdvs)]
         self._slot = {vid: k for k, vid in enumerate(self._ids)}
         self._vtype = np.array(list(self._cav_vtype) + [self.n_cav_types + 1] * self.n_hdvs, np.int64)
+        self._mask: np.ndarray | None = None  # the action mask of the current observation, where computed
         self._needs_reset = True
 
     def __deepcopy__(self, memo):
@@ -335,7 +338,11 @@ class SumoTask(gym.Env):
         if self._needs_reset:
             raise RuntimeError("call reset() before step(): the episode is over or was never started")
         action = self._check_action(action)
+        shielded = None
         if self.cav_control == "agent":
+            if self.cav_safety == "shield":
+                shielded = self._shield(action)
+                action = shielded[0].tolist()
             self._apply(action)
         sumo = self.sumo
         sumo.simulationStep()
@@ -363,28 +370,52 @@ class SumoTask(gym.Env):
             for name, weight in self.reward_weights.items():
                 cav_reward += weight * cav_terms[name]
             info["cav_reward"] = cav_reward
+        if shielded is not None:
+            info["executed_action"], info["shield_replaced"] = shielded
         if terminated or truncated:
             self._needs_reset = True
             info["metrics"] = self.episode_metrics()
         return self._observe(), float(reward), terminated, truncated, info
 
+    def _shield(self, action: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """``cav_safety="shield"``: the joint action made safe (executed actions, which were replaced). A CAV
+        whose back is still in the junction it just left changes no lane here: the change would leave its back
+        in the old lane, unseen there (the state puts a vehicle in the row of its front)."""
+        from gitsr.envs.shield import shield
+
+        can_change = self._can_change()
+        mask = None if self._mask is None else self._mask.copy()  # the observation's, for this state
+        sumo, length = self.sumo, self._state.length
+        for i in np.flatnonzero(can_change[:, LAT_LEFT] | can_change[:, LAT_RIGHT]):
+            if sumo.vehicle.getLanePosition(self._ids[i]) < length[i]:
+                can_change[i, [LAT_LEFT, LAT_RIGHT]] = False
+                if mask is not None:  # as action_mask's rule 1 for this can_change
+                    mask[i, [compose(lat, lon) for lat in (LAT_LEFT, LAT_RIGHT) for lon in range(N_LON)]] = 0
+        return shield(self._state, self.n_cavs, action, can_change, self.step_length, self.accel, self.decel,
+                      self.network.v_max, mask=mask)
+
     def _observe(self) -> dict[str, np.ndarray]:
         obs = self.observation(self._state)
+        self._mask = None  # the mask of this state, where computed: the shield reuses it
         if self.masks_actions:
-            obs["action_mask"] = self.allowed_actions()
+            self._mask = obs["action_mask"] = self.allowed_actions()
         return obs
 
     def allowed_actions(self) -> np.ndarray:
         """``(n_cavs, 9)`` int8: which actions each CAV may take now (:func:`gitsr.envs.masking.action_mask`:
         lane changes that exist, gaps that are safe; keep lane and decelerate is always allowed)."""
+        return action_mask(self._state, self.n_cavs, self._can_change(), self.step_length, self.accel, self.decel,
+                           self.network.v_max)
+
+    def _can_change(self) -> np.ndarray:
+        """``(n_cavs, 3)`` bool by lateral part: whether it leads to a lane the env would change to (keep: always)."""
         can_change = np.zeros((self.n_cavs, N_LAT), bool)
         can_change[:, LAT_KEEP] = True
         for i in np.flatnonzero(self._status == DRIVING):
             for lat, change in LANE_CHANGE.items():
                 if change:
                     can_change[i, lat] = self._change_target(int(i), lat) is not None
-        return action_mask(self._state, self.n_cavs, can_change, self.step_length, self.accel, self.decel,
-                           self.network.v_max)
+        return can_change
 
     def episode_metrics(self) -> dict[str, float]:
         """The paper's four metrics of the episode so far."""
