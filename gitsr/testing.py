@@ -9,7 +9,7 @@ import torch
 
 from gitsr.envs.observation import ObservationBuilder, SceneGeometry, VehicleState
 
-__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "time_updates", "rss_mib"]
+__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "scene", "time_updates", "rss_mib"]
 
 GEO = SceneGeometry(road_length=400.0, n_lanes=3, v_max=25.0, n_cavs=4, n_exits=2)
 N_VEHICLES = 14
@@ -30,6 +30,15 @@ def obs_batch(batch: int = 3, seed: int = 0, p_present: float = 0.8) -> dict:
     rng = np.random.default_rng(seed)
     samples = [random_obs(rng, p_present) for _ in range(batch)]
     return {k: torch.from_numpy(np.stack([s[k] for s in samples])) for k in samples[0]}
+
+
+def scene(*vehicles: tuple[float, float, int]) -> VehicleState:
+    """A hand-built scene: ``(x, v, lane)`` per slot, every vehicle 5 m long and present."""
+    s = VehicleState.empty(len(vehicles))
+    s.present[:] = True
+    for k, (x, v, lane) in enumerate(vehicles):
+        s.x[k], s.v[k], s.lane[k] = x, v, lane
+    return s
 
 
 def permute_cavs(obs: dict, perm: list[int]) -> dict:

@@ -9,20 +9,11 @@ import gitsr
 from gitsr.envs import Departure
 from gitsr.envs.actions import compose
 from gitsr.envs.masking import FOLLOWER_DECEL, FOLLOWER_REACTION, MIN_GAP, action_mask
-from gitsr.envs.observation import VehicleState
+from gitsr.testing import scene
 
 L_, K_, R_ = 0, 1, 2  # lat: left, keep, right
 ACC, KEEPV, DEC = 0, 1, 2  # lon
 DT, ACCEL, DECEL, VMAX = 0.5, 3.0, 3.0, 25.0
-
-
-def scene(*vehicles):
-    """``(x, v, lane)`` per slot; every vehicle 5 m long and present."""
-    s = VehicleState.empty(len(vehicles))
-    s.present[:] = True
-    for k, (x, v, lane) in enumerate(vehicles):
-        s.x[k], s.v[k], s.lane[k] = x, v, lane
-    return s
 
 
 def mask_of(state, n_cavs=1, can_change=None):

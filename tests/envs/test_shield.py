@@ -6,20 +6,12 @@ import pytest
 from gitsr.envs.actions import LANE_CHANGE, compose, split
 from gitsr.envs.masking import action_mask
 from gitsr.envs.observation import VehicleState
+from gitsr.testing import scene
 from gitsr.envs.shield import fallback_order, pair_safe, priority_order, shield
 
 L_, K_, R_ = 0, 1, 2  # lat: left, keep, right
 ACC, KEEPV, DEC = 0, 1, 2  # lon
 DT, ACCEL, DECEL, VMAX = 0.5, 3.0, 3.0, 25.0
-
-
-def scene(*vehicles):
-    """``(x, v, lane)`` per slot; every vehicle 5 m long and present."""
-    s = VehicleState.empty(len(vehicles))
-    s.present[:] = True
-    for k, (x, v, lane) in enumerate(vehicles):
-        s.x[k], s.v[k], s.lane[k] = x, v, lane
-    return s
 
 
 def run_shield(state, n_cavs, actions, can_change=None, mask=None):
