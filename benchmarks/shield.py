@@ -6,10 +6,11 @@ The same episodes (env seeds ``--seed``, ``--seed + 1``, ..., and the policy's r
 episode's seed) are run twice: the drawn actions executed as drawn ("plain"), then passed through
 :func:`gitsr.envs.shield.shield` first ("shield"; the two runs part ways at the first replaced action).
 Printed for each: collisions per episode, success rate, mean speed (m/s, the env's metrics, averaged over
-episodes); for the shield its replacements per CAV step and its time per env step (the ``shield`` call
-alone, its per-CAV mask included); then every collision involving a CAV: who with whom (CAV-CAV, CAV-HDV;
-collider first), where (main road, junction, ramp), SUMO's collision type, and whether a CAV involved was
-changing lane; and each collision left under the shield in full.
+episodes); for the shield its replacements per CAV step and its time per env step (the env's ``_shield``
+call, which reuses the observation's action mask: the env runs with ``action_mask=True``); then every
+collision involving a CAV: who with whom (CAV-CAV, CAV-HDV; collider first), where (main road, junction,
+ramp), SUMO's collision type, and whether a CAV involved was changing lane; and each collision left under
+the shield in full.
 
 "plain" is the env with ``cav_safety="off"`` (SUMO's own checks off for the CAVs), "shield" the same env
 with ``cav_safety="shield"``: the env's own shield, as a learner gets it (its time per step is the env's

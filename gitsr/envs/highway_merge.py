@@ -19,6 +19,7 @@ __all__ = ["HighwayMergeEnv", "MergeRoad", "build_merge_road"]
 
 _ROAD_VERSION = 4  # part of the cache key: a change to how the road is built rebuilds cached ones
 _END_MARGIN = 1.0  # m before the end of the acceleration lane at which a CAV still in it has failed
+_NO_MERGE, _MERGE_DUE = -2, -1  # codes of HighwayMergeEnv._merged_at besides the step of a merge
 
 
 @dataclass(frozen=True)
@@ -347,6 +348,8 @@ class HighwayMergeEnv(SumoTask):
             route = "ramp" if edge == "ramp" else f"main_from{int(edge[-1])}"
             pos = repr(p)
         vtype = f"cav{self._cav_vtype[dep.index]}" if dep.kind == "cav" else "hdv"
+        if dep.kind == "cav" and dep.index < self.n_ramp_cavs and dep.lane == 0:
+            self._merged_at[dep.index] = _MERGE_DUE  # on the ramp or the acceleration lane: it has a merge to make
         try:
             sumo.vehicle.add(f"{dep.kind}{dep.index}", route, typeID=vtype, depart=repr(float(dep.time)),
                                 departLane=str(lane), departPos=pos, departSpeed=repr(float(self._depart_speed(dep))))
@@ -354,8 +357,9 @@ class HighwayMergeEnv(SumoTask):
             raise RuntimeError(f"SUMO refused {dep}: {exc}") from exc
 
     def _reset_task(self) -> None:
-        # the step after which each ramp CAV merged (-1: not yet): paid in that step's reward, once
-        self._merged_at = np.full(self.n_cavs, -1, np.int64)
+        # per CAV: the step after which it merged (paid in that step's reward, once), _MERGE_DUE while a ramp
+        # CAV that started on the ramp has not, _NO_MERGE for every other CAV (_add_vehicle notes the ramp ones)
+        self._merged_at = np.full(self.n_cavs, _NO_MERGE, np.int64)
 
     def _lane_edge(self, lane_id: str) -> str | None:
         edge = lane_id.rsplit("_", 1)[0]
@@ -374,9 +378,7 @@ class HighwayMergeEnv(SumoTask):
                 self._status[k] = LEFT_END  # at the end of the acceleration lane: could not merge
                 self._remove(vid)
                 return None
-            # a merge is a ramp CAV leaving row 0 for the main road: one placed on the main road never merges
-            state = self._state
-            if k < self.n_ramp_cavs and row > 0 and self._merged_at[k] < 0 and state.present[k] and state.lane[k] == 0:
+            if row > 0 and self._merged_at[k] == _MERGE_DUE:  # on the main road: merged
                 self._merged_at[k] = self._t + 1
         return row
 

@@ -163,7 +163,9 @@ class TraciSession(_Session):
                                       stdout=subprocess.DEVNULL, stderr=self._stderr,
                                       env={**os.environ, "SUMO_HOME": sumo_home()})
         with contextlib.redirect_stdout(io.StringIO()):  # traci prints each retry while SUMO opens its port
-            self.api = traci.connect(port, numRetries=200, proc=self._proc, waitBetweenRetries=0.025)
+            # up to 30 s for SUMO to load the network and open its port on a busy machine; a SUMO that exits on
+            # an error is seen at once (proc)
+            self.api = traci.connect(port, numRetries=1200, proc=self._proc, waitBetweenRetries=0.025)
         self._finalizer = weakref.finalize(self, TraciSession._shutdown, self.api, self._proc, self._stderr)
 
     def _reason(self) -> str:
@@ -202,7 +204,7 @@ def open_session(env, backend: str, current: _Session | None) -> _Session:
     """The session ``env`` drives its next episode on: ``current`` while it is still usable; otherwise
     ``libsumo`` (refused while another open env holds it), ``traci``, or with ``auto`` libsumo where no
     other open env holds it, else TraCI."""
-    if current is not None and (current.backend == "traci" or LibsumoSession.holder() in (None, env)):
+    if current is not None:  # an open env's libsumo session stays its own: another env's claim is refused
         return current
     holder = LibsumoSession.holder()
     if backend == "libsumo" or (backend == "auto" and holder in (None, env)):

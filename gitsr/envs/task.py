@@ -10,6 +10,7 @@ named terms, the metrics, rendering, copies refused.
 
 from __future__ import annotations
 
+import math
 import os
 from enum import IntEnum
 from pathlib import Path
@@ -284,12 +285,12 @@ class SumoTask(gym.Env):
             departures = self._check_departures(departures)
             self._awaited = {f"{d.kind}{d.index}": d for d in departures}
         self._needs_reset = True
+        self._reset_task()
         self.load_scenario(self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))), departures)
 
         C = self.n_cavs
         self._status = np.full(C, ABSENT, np.int64)
         self._status[[d.index for d in departures if d.kind == "cav"]] = PENDING
-        self._reset_task()
         self._lane_id = [""] * self.n_vehicles
         self._state = VehicleState.empty(self.n_vehicles)
         self._state.vtype[:] = self._vtype
@@ -332,7 +333,7 @@ class SumoTask(gym.Env):
             self._add_vehicle(dep)
 
     def _reset_task(self) -> None:
-        """Per-episode state of the task (after the vehicles are added)."""
+        """Per-episode state of the task, set before the vehicles are added (``_add_vehicle`` may note each)."""
 
     def step(self, action) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if self._needs_reset:
@@ -398,7 +399,8 @@ class SumoTask(gym.Env):
         obs = self.observation(self._state)
         self._mask = None  # the mask of this state, where computed: the shield reuses it
         if self.masks_actions:
-            self._mask = obs["action_mask"] = self.allowed_actions()
+            obs["action_mask"] = self.allowed_actions()
+            self._mask = obs["action_mask"].copy()  # the caller's array may be changed in place
         return obs
 
     def allowed_actions(self) -> np.ndarray:
@@ -485,8 +487,12 @@ class SumoTask(gym.Env):
         return out
 
     def _overlap(self, a: Departure, b: Departure) -> bool:
-        same_step = round(a.time / self.step_length) == round(b.time / self.step_length)
+        same_step = self._insertion_step(a.time) == self._insertion_step(b.time)
         return same_step and a.lane == b.lane and abs(self._front_x(a) - self._front_x(b)) < VEHICLE_LENGTH
+
+    def _insertion_step(self, time: float) -> int:
+        """The step SUMO inserts a departure of ``time`` in: the first whose time is at or after it."""
+        return math.ceil(time / self.step_length - 1e-9)
 
     def _front_x(self, dep: Departure) -> float:
         """Where a departure puts the vehicle's front along the road (default: its back at the road start)."""

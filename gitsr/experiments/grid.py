@@ -459,14 +459,15 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
     if not is_folder_name(cfg.name):
         raise ValueError(f"name must be one plain folder name (no '/', not '.' or '..'), got {cfg.name!r}")
     existed = cfg.folder.exists()
-    try:
-        with experiment_lock(cfg.folder):
+    with experiment_lock(cfg.folder):  # refused here, at once, while another run holds the folder
+        try:
             return _run_locked(cfg)
-    except BaseException:
-        # refused before anything was written (a bad override, say): leave no folder holding only the lock
-        if not existed and cfg.folder.is_dir() and [p.name for p in cfg.folder.iterdir()] == [".lock"]:
-            shutil.rmtree(cfg.folder, ignore_errors=True)
-        raise
+        except BaseException:
+            # this run, holding the lock, was refused before it wrote anything (a bad override, say): leave no
+            # folder holding only the lock
+            if not existed and [p.name for p in cfg.folder.iterdir()] == [".lock"]:
+                shutil.rmtree(cfg.folder, ignore_errors=True)
+            raise
 
 
 def _run_locked(cfg: ExperimentConfig) -> dict:

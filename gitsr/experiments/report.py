@@ -24,9 +24,9 @@ ABLATION_PAIRS = {"gitsr": "gitsr_scenecentric", "madqn_scene": "madqn_scene_sce
 PAPER_COMPARISONS = [("gitsr", "madqn"), ("gitsr", "madqn_transformer"), ("madqn_transformer", "madqn"),
                      *ABLATION_PAIRS.items()]
 COMPARED = ("success_rate", "collisions", "mean_speed", "return")
-# env arguments that change what a policy observes or where files go, not the task it is scored on: an ablation
-# without action masks (action_mask) is evaluated on the same task as its full recipe
-NOT_THE_TASK = ("action_mask", "network_cache", "render_mode")
+# env arguments that change what a policy observes, where files go or how SUMO is reached, not the task it is
+# scored on: an ablation without action masks (action_mask) is evaluated on the same task as its full recipe
+NOT_THE_TASK = ("action_mask", "network_cache", "render_mode", "sumo_backend")
 
 
 def _damaged(path: Path, why: str) -> ValueError:

@@ -142,20 +142,18 @@ def test_two_cavs_steered_into_each_other_collide(make_env):
 
 
 def test_close_but_apart_is_no_collision(make_env):
-    import libsumo
-
     env = make_env(n_cavs=2, n_hdvs=0, cav_exits=(1, 2))
     # one metre bumper to bumper, same speed: closer than minGap (2.5 m) but no physical contact. SUMO
     # would delay a departure that close (the env warns of that), so cav0 is moved there once both drive
     deps = [Departure("cav", 0, lane=1, x=50.0), Departure("cav", 1, lane=1, x=80.0)]
     env.reset(seed=0, options={"departures": deps})
-    lane = libsumo.vehicle.getLaneID("cav1")
-    libsumo.vehicle.moveTo("cav0", lane, libsumo.vehicle.getLanePosition("cav1") - 6.0)
+    lane = env.sumo.vehicle.getLaneID("cav1")
+    env.sumo.vehicle.moveTo("cav0", lane, env.sumo.vehicle.getLanePosition("cav1") - 6.0)
     for _ in range(5):
         _, _, _, _, info = env.step([KEEP, KEEP])
         assert info["collisions"] == 0
-        gap = libsumo.vehicle.getLanePosition("cav1") - 5.0 - libsumo.vehicle.getLanePosition("cav0")
-        assert libsumo.vehicle.getLaneID("cav0") == lane and 0.5 < gap < 1.5  # SUMO's own positions
+        gap = env.sumo.vehicle.getLanePosition("cav1") - 5.0 - env.sumo.vehicle.getLanePosition("cav0")
+        assert env.sumo.vehicle.getLaneID("cav0") == lane and 0.5 < gap < 1.5  # SUMO's own positions
 
 
 def test_reward_is_the_weighted_sum_of_its_terms(make_env):

@@ -5,7 +5,6 @@ truth here is ``vehicle.getLaneIndex`` and ``edge.getLaneNumber`` read from SUMO
 step, never the env's arrays; the action mask's lane rule is judged against the same ground truth.
 """
 
-import libsumo
 import numpy as np
 import pytest
 
@@ -32,14 +31,14 @@ def _cases(env):
 def _one_step(env, row, x, lat, others=()):
     obs, _ = env.reset(options={"departures": [Departure("cav", 0, lane=row, x=x, speed=5.0), *others]})
     assert env._status[0] == CavStatus.DRIVING
-    edge, before = libsumo.vehicle.getRoadID("cav0"), libsumo.vehicle.getLaneIndex("cav0")
-    n_lanes = libsumo.edge.getLaneNumber(edge)
+    edge, before = env.sumo.vehicle.getRoadID("cav0"), env.sumo.vehicle.getLaneIndex("cav0")
+    n_lanes = env.sumo.edge.getLaneNumber(edge)
     actions = np.full(env.n_cavs, KEEP)
     actions[0] = compose(lat, LON_MAINTAIN)
     obs_after, _, _, _, info = env.step(actions)
     assert info["cav_status"][0] == CavStatus.DRIVING and info["collisions"] == 0
-    assert libsumo.vehicle.getRoadID("cav0") == edge  # still on the edge: the change is judged there
-    return obs, edge, before, n_lanes, libsumo.vehicle.getLaneIndex("cav0")
+    assert env.sumo.vehicle.getRoadID("cav0") == edge  # still on the edge: the change is judged there
+    return obs, edge, before, n_lanes, env.sumo.vehicle.getLaneIndex("cav0")
 
 
 @pytest.mark.parametrize("task", ["offramp", "merge"])
@@ -58,7 +57,7 @@ def test_every_lateral_action_from_every_lane_on_every_edge(task, make_env, make
             assert allowed == (0 <= wanted < n_lanes), (task, edge, before, lat)
             seen.add((edge, before))
     # every lane of every edge was a starting lane (the merge task's main1 has the acceleration lane too)
-    lanes = sum(libsumo.edge.getLaneNumber(e) for e in {e for e, _ in seen})
+    lanes = sum(env.sumo.edge.getLaneNumber(e) for e in {e for e, _ in seen})
     assert len(seen) == lanes
 
 
@@ -70,7 +69,7 @@ def test_merge_mask_judges_the_lane_a_change_reaches(make_merge_env):
     for hdv_row, allowed in ((3, True), (2, False)):
         hdv = Departure("hdv", 0, lane=hdv_row, x=60.0, speed=5.0)
         obs, edge, before, n_lanes, after = _one_step(env, 1, 60.0, LAT_LEFT if allowed else LAT_KEEP, [hdv])
-        assert libsumo.vehicle.getLaneIndex("hdv0") == hdv_row - 1  # SUMO's own lane of the HDV
+        assert env.sumo.vehicle.getLaneIndex("hdv0") == hdv_row - 1  # SUMO's own lane of the HDV
         assert bool(obs["action_mask"][0, left]) == allowed
         if allowed:  # taken: no collision (checked in _one_step), and it is now in main lane 1
             assert (edge, before, after) == ("main0", 0, 1)

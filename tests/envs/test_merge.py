@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 import gitsr
 from gitsr.testing import rss_mib
 from gitsr.envs import CavStatus, Departure
-from gitsr.envs.actions import KEEP, LAT_LEFT, LON_MAINTAIN, compose
+from gitsr.envs.actions import KEEP, LAT_LEFT, LAT_RIGHT, LON_MAINTAIN, compose
 from gitsr.evaluation import KeepPolicy, RandomPolicy, run_episodes, summarize
 
 LEFT = compose(LAT_LEFT, LON_MAINTAIN)
@@ -182,6 +182,15 @@ def test_a_ramp_cav_placed_on_the_main_road_is_never_paid_a_merge(make_merge_env
     assert terminated and info["cav_status"][0] == CavStatus.EXITED
     assert merges == [0.0] * len(merges)
     np.testing.assert_allclose(own, 0.0, atol=1e-9)
+    # nor when it steers onto the acceleration lane and back to the main road
+    env.reset(options={"departures": [Departure("cav", 0, lane=1, x=160.0, speed=10.0)]})
+    right, left = compose(LAT_RIGHT, LON_MAINTAIN), LEFT
+    rows, paid = [], []
+    for a in (right, left, KEEP):
+        obs, _, _, _, info = env.step(np.array([a, KEEP, KEEP, KEEP]))
+        rows.append(env.sumo.vehicle.getLaneIndex("cav0"))
+        paid.append(info["reward_merge"])
+    assert rows == [0, 1, 1] and paid == [0.0, 0.0, 0.0]  # SUMO's lanes: the acceleration lane, then back
 
 
 def test_overlapping_hand_made_departures_are_refused_and_delayed_ones_said(make_merge_env):
@@ -190,6 +199,12 @@ def test_overlapping_hand_made_departures_are_refused_and_delayed_ones_said(make
         env.reset(options={"departures": [Departure("cav", 2, lane=1, x=60.0), Departure("hdv", 0, lane=1, x=62.0)]})
     with pytest.raises(ValueError, match="overlap"):  # both at the ramp's start
         env.reset(options={"departures": [Departure("cav", 0, lane=0), Departure("hdv", 0, lane=0)]})
+    with pytest.raises(ValueError, match="overlap"):  # 0.6 s and 0.9 s: SUMO inserts both at 1.0 s
+        env.reset(options={"departures": [Departure("cav", 2, lane=1, x=60.0, time=0.6),
+                                          Departure("hdv", 0, lane=1, x=62.0, time=0.9)]})
+    # 0.9 s and 1.1 s: inserted at 1.0 s and 1.5 s, one after the other: not refused
+    env.reset(options={"departures": [Departure("cav", 2, lane=1, x=90.0, time=0.9),
+                                      Departure("hdv", 0, lane=1, x=92.0, time=1.1)]})
     # 8 m apart: no overlap, but SUMO delays the slower HDV ahead (the CAV behind could not brake for it in
     # time): said, not silent
     with pytest.warns(RuntimeWarning, match=r"SUMO delayed hdv0's departure"):

@@ -139,5 +139,5 @@ def test_every_info_has_the_same_keys_and_types_at_reset_and_at_every_step(make_
         returns = {info["metrics_return"] for info in infos.values()}
         assert len(returns) == 1  # one episode: every agent has its metrics
     final = env.env.episode_metrics()
-    assert {k: info[f"metrics_{k}"] for k in final for info in infos.values()} == final
+    assert infos and all({k: info[f"metrics_{k}"] for k in final} == final for info in infos.values())
     assert steps <= 30

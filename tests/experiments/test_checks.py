@@ -130,9 +130,8 @@ def test_a_second_run_of_one_experiment_is_refused_at_once(tmp_path, capsys):
     holder = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        start = time.time()
         err = refused(capsys, "experiment", "--config", str(path))
-        assert time.time() - start < 10  # at once: before any check, parse or Ray
+        assert holder.poll() is None  # refused while the holder still holds it: it did not wait for the lock
         assert str(folder) in err and f"PID {holder.pid}" in err
         assert log.read_text() == "training" and not (folder / "experiment.yaml").exists()  # nothing touched
     finally:

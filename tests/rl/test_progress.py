@@ -48,7 +48,7 @@ def test_gitsr_fit_uses_it_instead_of_lightnings_bar_per_episode(tmp_path):
 
 def test_plain_lines_when_not_on_a_terminal(tmp_path):
     stream = io.StringIO()  # isatty() is False: a log file, CI
-    bar = RunProgressBar(stream=stream, every_episodes=1)
+    bar = RunProgressBar(stream=stream, every_episodes=1, every_seconds=1e9)  # no timed line: runs at any speed
     fit_with(bar, tmp_path, episodes=2)
     assert not bar.active and bar.logs_lines
     text = stream.getvalue()
