@@ -161,6 +161,7 @@ class SumoTask(gym.Env):
         self._slot = {vid: k for k, vid in enumerate(self._ids)}
         self._vtype = np.array(list(self._cav_vtype) + [self.n_cav_types + 1] * self.n_hdvs, np.int64)
         self._mask: np.ndarray | None = None  # the action mask of the current observation, where computed
+        self._reset_task()  # so that load_scenario works before any reset too (the benchmarks' bare loops)
         self._needs_reset = True
 
     def __deepcopy__(self, memo):
