@@ -35,6 +35,12 @@ def _state_vars() -> tuple[int, ...]:
     return (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LANE_ID)
 
 
+def _event_vars() -> tuple[int, ...]:
+    from traci import constants as tc
+
+    return (tc.VAR_DEPARTED_VEHICLES_IDS, tc.VAR_ARRIVED_VEHICLES_IDS, tc.VAR_COLLIDING_VEHICLES_NUMBER)
+
+
 #: what the one bulk read per step returns for every vehicle: position (x, y), speed, lane id
 STATE_VARS = ("position", "speed", "lane_id")
 
@@ -50,10 +56,16 @@ class _Session:
     api: Any
 
     def load(self, options: Sequence[str]) -> None:
+        """Start SUMO with ``options``, or load them into the running simulation."""
         raise NotImplementedError
 
     def close(self) -> None:
         raise NotImplementedError
+
+    def events(self) -> tuple[Any, Sequence[str], Sequence[str]]:
+        """The step's collisions, arrived and departed vehicle ids."""
+        simulation = self.api.simulation
+        return simulation.getCollisions(), simulation.getArrivedIDList(), simulation.getDepartedIDList()
 
     def subscribe(self, vid: str) -> None:
         """Add a departed vehicle to the bulk read."""
@@ -98,7 +110,6 @@ class LibsumoSession(_Session):
         return env if env is not None and not getattr(env, "_closed", True) else None
 
     def load(self, options: Sequence[str]) -> None:
-        """Start SUMO with ``options``, or load them into the running simulation."""
         libsumo = self.api
         try:
             if LibsumoSession._running:
@@ -148,6 +159,15 @@ class TraciSession(_Session):
             reason = self._reason()
             self.close()  # a failed load leaves no simulation: start afresh next time
             raise SumoError(f"SUMO failed to load the scenario: {reason or exc}") from exc
+        self.api.simulation.subscribe(_event_vars())  # a load drops every subscription
+
+    def events(self) -> tuple[Any, Sequence[str], Sequence[str]]:
+        """As :meth:`_Session.events`, in fewer round trips: the ids come with the step's answer (a
+        subscription), and the collisions are asked for only in a step that has some."""
+        departed, arrived, n_colliding = _event_vars()
+        res = self.api.simulation.getSubscriptionResults()
+        collisions = self.api.simulation.getCollisions() if res[n_colliding] else ()
+        return collisions, res[arrived], res[departed]
 
     def _start(self, options: Sequence[str]) -> None:
         import contextlib

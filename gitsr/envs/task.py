@@ -542,8 +542,9 @@ class SumoTask(gym.Env):
         status, slot, C = self._status, self._slot, self.n_cavs
         n_collisions = 0
         self._collided = np.zeros(C, np.int64)
+        collisions, arrived, departed = session.events()
         # collisions first: with --collision.action remove a crashed vehicle is also "arrived"
-        for col in sumo.simulation.getCollisions():
+        for col in collisions:
             hit = [slot[v] for v in (col.collider, col.victim) if v in slot and slot[v] < C]
             if hit:
                 n_collisions += 1
@@ -552,11 +553,11 @@ class SumoTask(gym.Env):
                 both = [slot[v] for v in (col.collider, col.victim) if v in slot]
                 self._crashes.append((float(self._state.x[both].mean()), float(self._y[both].mean())))
         self._collisions += n_collisions
-        for vid in sumo.simulation.getArrivedIDList():
+        for vid in arrived:
             k = slot[vid]
             if k < C and status[k] == DRIVING:
                 self._on_arrival(k)
-        for vid in sumo.simulation.getDepartedIDList():
+        for vid in departed:
             self._awaited.pop(vid, None)
             session.subscribe(vid)
             k = slot[vid]
