@@ -3,13 +3,14 @@ with the off-ramp env's exact layout built without SUMO, and a bare DQN update t
 
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from gitsr.envs.observation import ObservationBuilder, SceneGeometry, VehicleState
 
-__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "scene", "time_updates", "rss_mib"]
+__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "scene", "PickleTrap", "time_updates", "rss_mib"]
 
 GEO = SceneGeometry(road_length=400.0, n_lanes=3, v_max=25.0, n_cavs=4, n_exits=2)
 N_VEHICLES = 14
@@ -76,3 +77,15 @@ def rss_mib() -> float:
 
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+class PickleTrap:
+    """An object whose unpickling touches ``marker``: saved into a checkpoint, it shows whether loading the
+    file ran code from it (the file exists afterwards) or refused it."""
+
+    def __init__(self, marker) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.marker),))
+

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from gitsr.testing import PickleTrap
 
 TINY = ["--config", "madqn", "--trainer.max_epochs=1", "--data.warmup_steps=16", "--data.batch_size=8",
         "--data.buffer_size=100", "--data.train_every=8", "--trainer.enable_progress_bar=false"]
@@ -56,21 +57,13 @@ def _other_task(checkpoint: Path, path: Path) -> Path:
     return path
 
 
-class _Exploit:
-    def __init__(self, marker):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (Path.touch, (Path(self.marker),))
-
-
 @pytest.mark.parametrize("kind", ["missing", "text", "crafted", "other-task", "widths"])
 def test_fit_refuses_a_checkpoint_it_cannot_resume_before_any_run_folder(kind, request, tmp_path):
     path, extra, marker = tmp_path / "x.ckpt", [], tmp_path / "pwned"
     if kind == "text":
         path.write_text("not a checkpoint\n")
     elif kind == "crafted":
-        torch.save({"state_dict": {}, "hyper_parameters": {"q_network": _Exploit(marker)}}, path)
+        torch.save({"state_dict": {}, "hyper_parameters": {"q_network": PickleTrap(marker)}}, path)
     elif kind == "other-task":
         _other_task(request.getfixturevalue("checkpoint"), path)
     elif kind == "widths":  # trained with 3 lanes, resumed with 4

@@ -13,6 +13,7 @@ import torch
 
 from gitsr.rl import checkpoint as ckpt_module
 from gitsr.rl.checkpoint import AtomicCheckpointIO, NotACheckpointError, load_checkpoint
+from gitsr.testing import PickleTrap
 
 
 def payload(n=1000):
@@ -88,14 +89,6 @@ def test_sigkill_during_writes_never_leaves_a_broken_checkpoint(tmp_path):
         tmpdir.rmdir()
 
 
-class _Exploit:
-    def __init__(self, marker):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (Path.touch, (Path(self.marker),))
-
-
 @pytest.mark.parametrize("kind", ["text", "empty", "list", "zip-without-model", "exploit"])
 def test_what_is_not_a_checkpoint_is_named_in_one_line(tmp_path, kind):
     path, marker = tmp_path / "x.ckpt", tmp_path / "pwned"
@@ -108,7 +101,7 @@ def test_what_is_not_a_checkpoint_is_named_in_one_line(tmp_path, kind):
     elif kind == "zip-without-model":
         torch.save({"state_dict": {}}, path)
     else:
-        torch.save({"state_dict": {}, "hyper_parameters": {"q_network": _Exploit(marker)}}, path)
+        torch.save({"state_dict": {}, "hyper_parameters": {"q_network": PickleTrap(marker)}}, path)
     with pytest.raises(NotACheckpointError, match=f"{path} is not a gitsr checkpoint") as err:
         load_checkpoint(path)
     assert "\n" not in str(err.value)
@@ -126,7 +119,7 @@ def test_a_missing_checkpoint_is_named(tmp_path):
 def test_the_exploit_would_run_under_a_plain_unpickle(tmp_path):
     """The crafted file of the test above is a real threat: weights_only=False runs it."""
     path, marker = tmp_path / "x.ckpt", tmp_path / "pwned"
-    torch.save({"hyper_parameters": {"q_network": _Exploit(marker)}}, path)
+    torch.save({"hyper_parameters": {"q_network": PickleTrap(marker)}}, path)
     torch.load(path, weights_only=False)
     assert marker.exists()
 
