@@ -20,6 +20,7 @@ TASKS = {
 
 __all__ = ["ENV_ID", "MERGE_ENV_ID", "TASKS", "make", "task_class", "check_env_args",
            "HighwayOffRampEnv", "HighwayMergeEnv", "Departure", "CavStatus",
+           "TaskConfig", "OffRampConfig", "MergeConfig",
            "CavParallelEnv", "HighwayOffRampParallelEnv", "register_envs"]
 
 
@@ -55,17 +56,15 @@ def task_class(env_id: str) -> type:
 
 def check_env_args(env_id: str, env_kwargs: Any) -> None:
     """Refuse, in one line and before any env is made, an id that is no gitsr task, env arguments that are
-    not a mapping of keywords, or a keyword the task's constructor does not take (with the closest one it
-    does take). The values themselves are the task's to check, in its constructor."""
+    not a mapping of keywords, or a keyword that is no field of the task's configuration (with the closest one
+    that is). The values themselves are the configuration's to check, when the task is made."""
     import difflib
-    import inspect
 
     cls = task_class(env_id)
     if not isinstance(env_kwargs, dict):
         raise ValueError(f"the env arguments must be an object of keyword arguments, e.g. {{\"n_hdvs\": 6}}, "
                          f"not {type(env_kwargs).__name__} {env_kwargs!r}")
-    params = inspect.signature(cls).parameters
-    known = [k for k, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    known = cls.Config.field_names()  # type: ignore[attr-defined]  # the task's configuration (gitsr.envs.config)
     for key in env_kwargs:
         if key not in known:
             close = difflib.get_close_matches(str(key), known, n=1)
@@ -93,6 +92,10 @@ def __getattr__(name: str):
         from gitsr.envs import highway_merge
 
         return highway_merge.HighwayMergeEnv
+    if name in ("TaskConfig", "OffRampConfig", "MergeConfig"):
+        from gitsr.envs import config
+
+        return getattr(config, name)
     if name in ("CavParallelEnv", "HighwayOffRampParallelEnv"):
         from gitsr.envs import parallel
 

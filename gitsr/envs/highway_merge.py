@@ -2,24 +2,24 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
+from gitsr.envs import rewards
+from gitsr.envs.config import MergeConfig
 from gitsr.envs.network import VEHICLE_LENGTH, write_vtypes
-from gitsr.envs.observation import SceneGeometry, speed_term
+from gitsr.envs.observation import SceneGeometry
+from gitsr.envs.rewards import Reward, Term
 from gitsr.envs.sumo import Departure, cached_build, netconvert, write_plain_xml
-from gitsr.envs.arguments import NON_NEGATIVE, POSITIVE, REAL, Number, check_numbers
-from gitsr.envs.task import COMMON_NUMBERS, EXITED, LEFT_END, SumoTask, cache_folder
+from gitsr.envs.task import SumoTask, cache_folder
+from gitsr.envs.tracker import EXITED, LEFT_END
 
-__all__ = ["HighwayMergeEnv", "MergeRoad", "build_merge_road"]
+__all__ = ["HighwayMergeEnv", "MergeConfig", "MergeRoad", "build_merge_road"]
 
 _ROAD_VERSION = 4  # part of the cache key: a change to how the road is built rebuilds cached ones
 _END_MARGIN = 1.0  # m before the end of the acceleration lane at which a CAV still in it has failed
-_NO_MERGE, _MERGE_DUE = -2, -1  # codes of HighwayMergeEnv._merged_at besides the step of a merge
 
 
 @dataclass(frozen=True)
@@ -191,98 +191,39 @@ class HighwayMergeEnv(SumoTask):
     ``max_episode_steps``. ``info["metrics"]``: ``success_rate``, ``collisions``, ``mean_speed``,
     ``return``, as in the off-ramp task.
 
-    Every numeric argument is checked first (``HighwayMergeEnv.NUMBERS``), as in the off-ramp task.
-
-    Args:
-        n_cavs: CAVs (default ``4``). n_ramp_cavs: of them, starting on the ramp (default half,
-            ``n_cavs // 2``: 2).
-        n_hdvs: HDVs (default ``10``). n_ramp_hdvs: of them, starting on the ramp (default
-            ``round(0.3 * n_hdvs)``: 3).
-        road_length: m (default ``400``). n_lanes: main-road lanes (default ``3``).
-        merge_x: where the ramp joins, m (default ``150``). accel_length: the acceleration
-            lane, m (default ``100``). ramp_length: m (default ``100``).
-        v_max: m/s (default ``25``). step_length: s (default ``0.5``).
-        hdv_depart_speed, cav_depart_speed: m/s (defaults ``5``, ``10``).
-        depart_window: s (default ``10``). accel, decel: m/s² (defaults ``3``).
-        perception_range: m (default ``50``). grid_cells: odd (default ``51``).
-        w_speed, w_collision, w_merge: (defaults ``3``, ``9``, ``5``).
-        max_episode_steps: (default ``200``).
-        cav_control: ``"agent"`` (default) or ``"sumo"`` (SUMO's models drive the CAVs: the
-            SUMO-native reference policy).
-        cav_safety, action_mask, network_cache, sumo_args, render_mode, sumo_backend: as in
-            :class:`~gitsr.envs.HighwayOffRampEnv`.
+    **Arguments** are the fields of :class:`~gitsr.envs.config.MergeConfig` (those every task has in
+    :class:`~gitsr.envs.config.TaskConfig`, as in the off-ramp task), as keywords or a configuration:
+    ``n_cavs=4``, ``n_ramp_cavs`` (default half, ``n_cavs // 2``), ``n_hdvs=10``, ``n_ramp_hdvs`` (default
+    ``round(0.3 * n_hdvs)``), ``road_length=400``, ``n_lanes=3``, ``merge_x=150``, ``accel_length=100``,
+    ``ramp_length=100``, ``v_max=25``, ``step_length=0.5``, ``hdv_depart_speed=5``, ``cav_depart_speed=10``,
+    ``depart_window=10``, ``accel=3``, ``decel=3``, ``perception_range=50``, ``grid_cells=51``,
+    ``w_speed=3``, ``w_collision=9``, ``w_merge=5``, ``max_episode_steps=200``, ``cav_control``,
+    ``cav_safety``, ``action_mask``, ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend``;
+    checked as a whole first, as in the off-ramp task (``MergeConfig.numbers()``).
     """
 
-    #: ``ramp_length`` and ``accel_length`` leave room for the junctions
-    NUMBERS = {**COMMON_NUMBERS, "n_ramp_cavs": Number(low=0, integer=True, optional=True),
-               "n_ramp_hdvs": Number(low=0, integer=True, optional=True), "road_length": POSITIVE,
-               "n_lanes": Number(low=1, integer=True), "merge_x": NON_NEGATIVE, "accel_length": Number(low=20.0),
-               "ramp_length": Number(low=20.0), "w_merge": REAL}
+    Config = MergeConfig
+    config: MergeConfig
 
-    def __init__(
-        self,
-        n_cavs: int = 4,
-        n_ramp_cavs: int | None = None,
-        n_hdvs: int = 10,
-        n_ramp_hdvs: int | None = None,
-        road_length: float = 400.0,
-        n_lanes: int = 3,
-        merge_x: float = 150.0,
-        accel_length: float = 100.0,
-        ramp_length: float = 100.0,
-        v_max: float = 25.0,
-        step_length: float = 0.5,
-        hdv_depart_speed: float = 5.0,
-        cav_depart_speed: float = 10.0,
-        depart_window: float = 10.0,
-        accel: float = 3.0,
-        decel: float = 3.0,
-        perception_range: float = 50.0,
-        grid_cells: int = 51,
-        w_speed: float = 3.0,
-        w_collision: float = 9.0,
-        w_merge: float = 5.0,
-        max_episode_steps: int = 200,
-        cav_control: str = "agent",
-        cav_safety: str = "off",
-        action_mask: bool = False,
-        network_cache: str | os.PathLike | None = None,
-        sumo_args: Sequence[str] = (),
-        render_mode: str | None = None,
-        sumo_backend: str = "auto",
-    ) -> None:
-        super().__init__()
-        check_numbers(self.NUMBERS, locals())
-        if n_ramp_cavs is None:
-            n_ramp_cavs = n_cavs // 2
-        if n_ramp_hdvs is None:
-            n_ramp_hdvs = int(round(0.3 * n_hdvs))
-        self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
-                          accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                          cav_safety, action_mask, sumo_backend)
-        if not 0 <= n_ramp_cavs <= n_cavs:
-            raise ValueError(f"n_ramp_cavs must be in 0..n_cavs={n_cavs}, got {n_ramp_cavs}")
-        if not 0 <= n_ramp_hdvs <= n_hdvs:
-            raise ValueError(f"n_ramp_hdvs must be in 0..n_hdvs={n_hdvs}, got {n_ramp_hdvs}")
-        if merge_x < 0.95 * ramp_length + 5 or merge_x + accel_length > road_length - 25:
-            raise ValueError(f"the ramp ({ramp_length} m before merge_x={merge_x}) must start after x = 5 m and the "
-                             f"acceleration lane end ({merge_x + accel_length} m) 25 m before the road's end "
-                             f"({road_length} m)")
-        self.n_ramp_cavs, self.n_ramp_hdvs = int(n_ramp_cavs), int(n_ramp_hdvs)
-        self.w_speed, self.w_collision, self.w_merge = float(w_speed), float(w_collision), float(w_merge)
-        self.reward_weights = {"speed": self.w_speed, "collision": self.w_collision, "merge": self.w_merge}
-        self.network: MergeRoad = _merge_road(cache_folder(network_cache), length=float(road_length),
-                                              n_lanes=int(n_lanes), merge_x=float(merge_x),
-                                              accel_length=float(accel_length), ramp_length=float(ramp_length),
-                                              v_max=float(v_max))
+    def _build(self) -> SceneGeometry:
+        cfg = self.config
+        self.n_ramp_cavs, self.n_ramp_hdvs = cfg.ramp_cavs, cfg.ramp_hdvs
+        self.reward = Reward([Term("speed", "mean_of_present", cfg.v_max), Term("collision", "per_collision"),
+                              Term("merge")], {"speed": cfg.w_speed, "collision": cfg.w_collision, "merge": cfg.w_merge})
+        self.network: MergeRoad = _merge_road(cache_folder(cfg.network_cache), length=cfg.road_length,
+                                              n_lanes=cfg.n_lanes, merge_x=cfg.merge_x, accel_length=cfg.accel_length,
+                                              ramp_length=cfg.ramp_length, v_max=cfg.v_max)
         self._vtypes = self.network.net_file.with_name("vtypes-2.add.xml")
         if not self._vtypes.exists():
-            write_vtypes(self._vtypes, v_max=float(v_max), cav_exits=2)
+            write_vtypes(self._vtypes, v_max=cfg.v_max, cav_exits=2)
         self.n_cav_types = 2
         self._cav_vtype = tuple(1 if i < self.n_ramp_cavs else 2 for i in range(self.n_cavs))
-        self._setup(SceneGeometry(road_length=float(road_length), n_lanes=int(n_lanes) + 1, v_max=float(v_max),
-                                  n_cavs=self.n_cavs, n_exits=2, perception_range=float(perception_range),
-                                  grid_cells=int(grid_cells)))
+        self._rows = dict(self.network.row)
+        # where on main1's lane 0 (the acceleration lane) a CAV still in it has failed
+        self._accel_fail_pos = self.network.accel_end - self.network.edge_start["main1"] - _END_MARGIN
+        self._outcome_lanes = frozenset({"main1_0"})
+        return SceneGeometry(road_length=cfg.road_length, n_lanes=cfg.n_lanes + 1, v_max=cfg.v_max, n_cavs=cfg.n_cavs,
+                             n_exits=2, perception_range=cfg.perception_range, grid_cells=cfg.grid_cells)
 
     def _on_ramp(self, dep: Departure) -> bool:
         n_ramp = self.n_ramp_cavs if dep.kind == "cav" else self.n_ramp_hdvs
@@ -348,18 +289,18 @@ class HighwayMergeEnv(SumoTask):
             route = "ramp" if edge == "ramp" else f"main_from{int(edge[-1])}"
             pos = repr(p)
         vtype = f"cav{self._cav_vtype[dep.index]}" if dep.kind == "cav" else "hdv"
-        if dep.kind == "cav" and dep.index < self.n_ramp_cavs and dep.lane == 0:
-            self._merged_at[dep.index] = _MERGE_DUE  # on the ramp or the acceleration lane: it has a merge to make
         try:
             sumo.vehicle.add(f"{dep.kind}{dep.index}", route, typeID=vtype, depart=repr(float(dep.time)),
                                 departLane=str(lane), departPos=pos, departSpeed=repr(float(self._depart_speed(dep))))
         except Exception as exc:
             raise RuntimeError(f"SUMO refused {dep}: {exc}") from exc
 
-    def _reset_task(self) -> None:
-        # per CAV: the step after which it merged (paid in that step's reward, once), _MERGE_DUE while a ramp
-        # CAV that started on the ramp has not, _NO_MERGE for every other CAV (_add_vehicle notes the ramp ones)
-        self._merged_at = np.full(self.n_cavs, _NO_MERGE, np.int64)
+    def _milestone_due(self, dep: Departure) -> bool:
+        # a ramp CAV on the ramp or the acceleration lane has a merge to make (one placed on the main road has not)
+        return dep.kind == "cav" and dep.index < self.n_ramp_cavs and dep.lane == 0
+
+    def _reaches_milestone(self, i: int, row: int) -> bool:
+        return row > 0  # on the main road: merged
 
     def _lane_edge(self, lane_id: str) -> str | None:
         edge = lane_id.rsplit("_", 1)[0]
@@ -368,35 +309,20 @@ class HighwayMergeEnv(SumoTask):
     def _n_lanes_at(self, edge: str) -> int:
         return self.network.n_lanes + (edge == "main1")
 
-    def _lane_row(self, k: int, vid: str, lane_id: str) -> int | None:
-        row = self.network.row.get(lane_id)
-        if row is None:
+    def _outcome(self, i: int, vid: str, lane_id: str) -> int | None:
+        if lane_id == "main1_0" and self.sumo.vehicle.getLanePosition(vid) >= self._accel_fail_pos:
+            return LEFT_END  # at the end of the acceleration lane: could not merge
+        if lane_id not in self._rows:
             raise RuntimeError(f"{vid} is on lane {lane_id!r}, which is not on the merge road")
-        if k < self.n_cavs:
-            road = self.network
-            if lane_id == "main1_0" and self._lane_pos(vid) >= road.accel_end - road.edge_start["main1"] - _END_MARGIN:
-                self._status[k] = LEFT_END  # at the end of the acceleration lane: could not merge
-                self._remove(vid)
-                return None
-            if row > 0 and self._merged_at[k] == _MERGE_DUE:  # on the main road: merged
-                self._merged_at[k] = self._t + 1
-        return row
+        return None
 
-    def _lane_pos(self, vid: str) -> float:
-        return self.sumo.vehicle.getLanePosition(vid)
+    def _arrival_outcome(self, i: int) -> int:
+        return EXITED  # reached the road's end
 
-    def _on_arrival(self, i: int) -> None:
-        self._status[i] = EXITED  # reached the road's end
-
-    def _reward_terms(self, n_collisions: int) -> dict[str, float]:
-        return {"speed": speed_term(self._state, self.geometry), "collision": -float(n_collisions),
-                "merge": float(np.count_nonzero(self._merged_at == self._t))}
-
-    def _cav_reward_terms(self, collided: np.ndarray) -> dict[str, np.ndarray]:
-        n, state = self.n_cavs, self._state
-        merged = (self._merged_at == self._t).astype(np.float64)
-        return {"speed": np.where(state.present[:n], state.v[:n] / self.network.v_max, 0.0),
-                "collision": -collided.astype(np.float64), "merge": merged}
+    def _cav_terms(self) -> dict[str, list[float]]:
+        tracker = self.tracker
+        return {"speed": rewards.speed(self._state, self.n_cavs), "collision": rewards.collision(tracker),
+                "merge": rewards.flags(self.n_cavs, tracker.reached)}
 
     def _colour(self, k: int):
         from gitsr.envs.rendering import VEHICLE_COLOURS
@@ -407,4 +333,4 @@ class HighwayMergeEnv(SumoTask):
         sumo = self.sumo
         done = int(np.sum(self._status == EXITED))
         return (f"t = {sumo.simulation.getTime():5.1f} s   at the road's end: {done}   "
-                f"collisions: {self._collisions}   return: {self._return:.1f}")
+                f"collisions: {self.tracker.collisions}   return: {self._return:.1f}")

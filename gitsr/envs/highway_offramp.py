@@ -2,18 +2,18 @@
 
 from __future__ import annotations
 
-import os
-from typing import Sequence
-
 import numpy as np
 
+from gitsr.envs import rewards
+from gitsr.envs.config import OffRampConfig
 from gitsr.envs.network import RoadNetwork, cached_network, write_vtypes
-from gitsr.envs.observation import SceneGeometry, cav_reward_terms, reward_terms
+from gitsr.envs.observation import SceneGeometry
+from gitsr.envs.rewards import Reward, Term
 from gitsr.envs.sumo import Departure
-from gitsr.envs.arguments import POSITIVE, REAL, Number, check_numbers
-from gitsr.envs.task import COMMON_NUMBERS, EXITED, CavStatus, SumoTask, cache_folder
+from gitsr.envs.task import SumoTask, cache_folder
+from gitsr.envs.tracker import EXITED, CavStatus
 
-__all__ = ["HighwayOffRampEnv", "Departure", "CavStatus"]
+__all__ = ["HighwayOffRampEnv", "OffRampConfig", "Departure", "CavStatus"]
 
 
 class HighwayOffRampEnv(SumoTask):
@@ -97,138 +97,56 @@ class HighwayOffRampEnv(SumoTask):
     ``DummyVecEnv`` and PettingZoo's seed test work as they are. ``sumo_backend="libsumo"`` refuses
     a second env instead. ``close`` is idempotent and ends the env's SUMO.
 
-    Every numeric argument is checked first (finite, an integer where a count, in the range of
-    ``HighwayOffRampEnv.NUMBERS``), with a ``ValueError`` naming it, before a road is built or
-    SUMO started.
-
-    Args:
-        n_cavs: CAVs controlled by the agent (default ``4``).
-        n_hdvs: human-driven vehicles (default ``10``).
-        cav_exits: the exit (1-based) of each CAV (default: the CAVs split evenly over
-            the exits in order, ``(1, 1, 2, 2)``).
-        road_length: main-road length ``x_road`` in m (default ``400``).
-        n_lanes: main-road lanes (default ``3``).
-        exits: diverge positions in m (default ``(250, 370)``).
-        v_max: speed limit in m/s (default ``25``).
-        step_length: simulation step in s (default ``0.5``).
-        hdv_depart_speed: m/s (default ``5``).
-        cav_depart_speed: m/s (default ``10``).
-        depart_window: departure times are drawn in ``[0, depart_window]`` s (default ``10``).
-        accel: CAV acceleration of the accelerate action, m/s² (default ``3``).
-        decel: CAV deceleration of the decelerate action, m/s² (default ``3``).
-        perception_range: m ahead and behind a CAV it perceives (default ``50``).
-        grid_cells: agent-centric grid columns, odd (default ``51``, cells of 2 m).
-        intention_length: ``L_I``, reward area before each exit in m (default ``50``).
-        w_speed: ``w1`` (default ``3``).
-        w_collision: ``w2`` (default ``9``).
-        w_intention: ``w3`` (default ``15``).
-        w_success: weight of ``R_success``, the number of CAVs that took their own ramp in the step
-            (default ``0``: not part of the paper's reward, and then not in the sum at all).
-        max_episode_steps: truncation limit in steps (default ``200``).
-        cav_control: ``"agent"`` (default), or ``"sumo"``: SUMO drives the CAVs along
-            their exit routes with its own models and actions are ignored (the
-            SUMO-native reference policy).
-        cav_safety: ``"off"`` (default, the paper's setting: the agent alone keeps CAVs apart) or
-            ``"sumo"``: the agent's speed and lane-change commands are executed only as far as
-            SUMO's own safety rules allow (speed mode 31, lane-change mode 512; see
-            :data:`gitsr.envs.task.CAV_SAFETY_MODES`). A collision-free task is a different task:
-            report which setting a figure belongs to. ``"shield"``: the joint action of all CAVs is made
-            safe before it is executed (:func:`gitsr.envs.shield.shield`: two CAVs into one gap and the
-            like; replaced actions by a documented priority and fallback order), and
-            ``info["executed_action"]`` ``(n_cavs,)`` and ``info["shield_replaced"]`` say what ran, so a
-            learner can store the executed actions.
-        action_mask: add the key ``action_mask`` ``(n_cavs, 9)`` int8 to the observation: 1 where
-            an action is allowed now (lane changes that exist and into gaps that are safe, by the
-            rule and numbers of :mod:`gitsr.envs.masking`; keep lane and decelerate always is).
-            Nothing is enforced: a masked action is still executed as given. Default ``False``
-            (the paper's observation, unchanged).
-        network_cache: folder for built road networks (default
-            ``$XDG_CACHE_HOME/gitsr/networks`` or ``~/.cache/gitsr/networks``; where that
-            cannot be written, a folder in the temporary directory, with a warning).
-        sumo_args: extra command-line options for SUMO (e.g. output files). Options the env
-            sets itself (network, step length, seed, begin/end, collision and teleport rules)
-            are refused with ``ValueError``.
-        render_mode: ``None`` (default) or ``"rgb_array"``: :meth:`render` returns a top-down
-            frame of the road (HDVs green, CAVs coloured by their exit, collisions marked).
-        sumo_backend: how the env reaches SUMO. ``"libsumo"``: SUMO inside this process, the
-            fastest, and one simulation per process (a second env is refused while the first is
-            open). ``"traci"``: a SUMO process of the env's own over a TraCI connection on a
-            loopback port, any number per process, slower per step (``benchmarks/env_step.py``).
-            ``"auto"`` (default): libsumo where no other open env of this process holds it, else
-            TraCI; an env keeps the backend it started on until it is closed.
+    **Arguments** are the fields of :class:`~gitsr.envs.config.OffRampConfig` (those every task has in
+    :class:`~gitsr.envs.config.TaskConfig`), given as keywords or as a configuration
+    (``HighwayOffRampEnv(OffRampConfig(n_hdvs=6))``): ``n_cavs=4``, ``n_hdvs=10``, ``cav_exits`` (default
+    the CAVs split evenly over the exits in order, ``(1, 1, 2, 2)``), ``road_length=400``, ``n_lanes=3``,
+    ``exits=(250, 370)``, ``v_max=25``, ``step_length=0.5``, ``hdv_depart_speed=5``, ``cav_depart_speed=10``,
+    ``depart_window=10``, ``accel=3``, ``decel=3``, ``perception_range=50``, ``grid_cells=51``,
+    ``intention_length=50``, ``w_speed=3``, ``w_collision=9``, ``w_intention=15``, ``w_success=0``,
+    ``max_episode_steps=200``, ``cav_control="agent"``, ``cav_safety="off"``, ``action_mask=False``,
+    ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend="auto"``. The configuration is checked
+    as a whole first, before a road is built or SUMO started: every numeric field (finite, an integer where a
+    count, in its range; ``OffRampConfig.numbers()``), the choices, the relations; a ``ValueError`` names the
+    field, and an unknown field is refused with the known ones named. ``cav_control="sumo"``: SUMO drives the
+    CAVs along their exit routes with its own models and actions are ignored (the SUMO-native reference
+    policy). ``cav_safety``: ``"off"`` (the paper's setting), ``"sumo"`` (SUMO's safety rules bound the
+    commands) or ``"shield"`` (the joint action made safe first; ``info["executed_action"]`` and
+    ``info["shield_replaced"]``); a collision-free task is a different task: report which setting a figure
+    belongs to. ``render_mode="rgb_array"``: :meth:`render` returns a top-down frame of the road (HDVs green,
+    CAVs coloured by their exit, collisions marked).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
-    NUMBERS = {**COMMON_NUMBERS, "road_length": POSITIVE, "n_lanes": Number(low=1, integer=True),
-               "exits": Number(low=0.0, low_open=True, each=True),
-               "cav_exits": Number(low=1, integer=True, each=True, optional=True),
-               "intention_length": POSITIVE, "w_intention": REAL, "w_success": REAL}
+    Config = OffRampConfig
+    config: OffRampConfig
 
-    def __init__(
-        self,
-        n_cavs: int = 4,
-        n_hdvs: int = 10,
-        cav_exits: Sequence[int] | None = None,
-        road_length: float = 400.0,
-        n_lanes: int = 3,
-        exits: Sequence[float] = (250.0, 370.0),
-        v_max: float = 25.0,
-        step_length: float = 0.5,
-        hdv_depart_speed: float = 5.0,
-        cav_depart_speed: float = 10.0,
-        depart_window: float = 10.0,
-        accel: float = 3.0,
-        decel: float = 3.0,
-        perception_range: float = 50.0,
-        grid_cells: int = 51,
-        intention_length: float = 50.0,
-        w_speed: float = 3.0,
-        w_collision: float = 9.0,
-        w_intention: float = 15.0,
-        w_success: float = 0.0,
-        max_episode_steps: int = 200,
-        cav_control: str = "agent",
-        cav_safety: str = "off",
-        action_mask: bool = False,
-        network_cache: str | os.PathLike | None = None,
-        sumo_args: Sequence[str] = (),
-        render_mode: str | None = None,
-        sumo_backend: str = "auto",
-    ) -> None:
-        super().__init__()
-        check_numbers(self.NUMBERS, locals())
-        self._common_args(n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
-                          accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                          cav_safety, action_mask, sumo_backend)
-        exits = tuple(float(x) for x in exits)
-        if not exits:
-            raise ValueError("exits must give at least one off-ramp position, got none")
-        if cav_exits is None:
-            cav_exits = [i * len(exits) // n_cavs + 1 for i in range(n_cavs)]
-        cav_exits = tuple(int(e) for e in cav_exits)
-        if len(cav_exits) != n_cavs or not all(1 <= e <= len(exits) for e in cav_exits):
-            raise ValueError(f"cav_exits must give an exit in 1..{len(exits)} for each of the {n_cavs} CAVs, "
-                             f"got {list(cav_exits)}")
-        self.cav_exits = cav_exits
-        self.intention_length = float(intention_length)
-        self.w_speed, self.w_collision, self.w_intention = float(w_speed), float(w_collision), float(w_intention)
-        self.w_success = float(w_success)
-        self.reward_weights = {"speed": self.w_speed, "collision": self.w_collision, "intention": self.w_intention}
-        if self.w_success:  # not a term of the paper's reward: only there when asked for
-            self.reward_weights["success"] = self.w_success
-
-        self.network: RoadNetwork = cached_network(cache_folder(network_cache), length=float(road_length),
-                                                   n_lanes=int(n_lanes), exits=exits, v_max=float(v_max))
-        self._vtypes = self.network.net_file.with_name(f"vtypes-{len(exits)}.add.xml")
+    def _build(self) -> SceneGeometry:
+        cfg = self.config
+        #: each CAV's exit (1-based), resolved from cav_exits
+        self.cav_exits = cfg.exit_of_cav
+        # the paper's reward: three terms; R_success only when asked for (reported either way)
+        weights = {"speed": cfg.w_speed, "collision": cfg.w_collision, "intention": cfg.w_intention}
+        if cfg.w_success:
+            weights["success"] = cfg.w_success
+        self.reward = Reward([Term("speed", "mean_of_present", cfg.v_max), Term("collision", "per_collision"),
+                              Term("intention"), Term("success")], weights)
+        self.network: RoadNetwork = cached_network(cache_folder(cfg.network_cache), length=cfg.road_length,
+                                                   n_lanes=cfg.n_lanes, exits=cfg.exits, v_max=cfg.v_max)
+        self._vtypes = self.network.net_file.with_name(f"vtypes-{len(cfg.exits)}.add.xml")
         if not self._vtypes.exists():
-            write_vtypes(self._vtypes, v_max=float(v_max), cav_exits=len(exits))
-        self.n_cav_types, self._cav_vtype = len(exits), cav_exits
+            write_vtypes(self._vtypes, v_max=cfg.v_max, cav_exits=len(cfg.exits))
+        self.n_cav_types, self._cav_vtype = len(cfg.exits), self.cav_exits
         net = self.network
+        self._rows = dict(net.main_lane)
         self._lane_edges = {lane: int(lane[4:lane.index("_")]) for lane in net.main_lane if lane.startswith("main")}
-        self._exit_x = np.array([net.exits[e - 1] for e in cav_exits])
-        self._setup(SceneGeometry(road_length=float(road_length), n_lanes=int(n_lanes), v_max=float(v_max),
-                                  n_cavs=self.n_cavs, n_exits=len(exits), perception_range=float(perception_range),
-                                  grid_cells=int(grid_cells)))
+        # the lanes of each CAV's own ramp (its junction-internal lanes too): reaching one is its success
+        goal = {e: frozenset(lane for lane, r in net.ramp_lane.items() if r == e and lane not in self._rows)
+                for e in set(self.cav_exits)}
+        self._goal_lanes = [goal[e] for e in self.cav_exits]
+        self._exit_x = [float(net.exits[e - 1]) for e in self.cav_exits]
+        return SceneGeometry(road_length=cfg.road_length, n_lanes=cfg.n_lanes, v_max=cfg.v_max, n_cavs=cfg.n_cavs,
+                             n_exits=len(cfg.exits), perception_range=cfg.perception_range, grid_cells=cfg.grid_cells)
 
     # ------------------------------------------------------------------ the task
     def _check_departure(self, dep: Departure) -> None:
@@ -266,9 +184,7 @@ class HighwayOffRampEnv(SumoTask):
             raise RuntimeError(f"SUMO refused {dep}: {exc}") from exc
 
     def _reset_task(self) -> None:
-        self._to_ramp = np.zeros(self.n_cavs, bool)
-        self._n_exited = 0
-        self._was_exited = np.zeros(self.n_cavs, bool)
+        self._to_ramp = np.zeros(self.n_cavs, bool)  # routed onto its ramp now (_steer)
 
     def _lane_edge(self, lane_id: str) -> int | None:
         return self._lane_edges.get(lane_id)
@@ -285,29 +201,16 @@ class HighwayOffRampEnv(SumoTask):
                 sumo.vehicle.setRoute(vid, route)
                 self._to_ramp[i] = ramp
 
-    def _lane_row(self, k: int, vid: str, lane_id: str) -> int | None:
-        lane = self.network.main_lane.get(lane_id)
-        if lane is not None:
-            return lane
-        if k < self.n_cavs and self.network.ramp_lane.get(lane_id) == self.cav_exits[k]:
-            self._status[k] = EXITED  # on its own ramp: done, off the road
-            self._remove(vid)
-            return None
+    def _outcome(self, i: int, vid: str, lane_id: str) -> int | None:
+        if lane_id in self._goal_lanes[i]:
+            return EXITED  # on its own ramp: done, off the road
         raise RuntimeError(f"{vid} is on lane {lane_id!r}, neither the main road nor its own ramp")
 
-    def _reward_terms(self, n_collisions: int) -> dict[str, float]:
-        r_speed, r_coll, r_int = reward_terms(self._state, self.geometry, self._exit_x, n_collisions,
-                                              self.intention_length)
-        n_exited = int(np.count_nonzero(self._status == EXITED))
-        r_success, self._n_exited = float(n_exited - self._n_exited), n_exited
-        return {"speed": r_speed, "collision": r_coll, "intention": r_int, "success": r_success}
-
-    def _cav_reward_terms(self, collided: np.ndarray) -> dict[str, np.ndarray]:
-        terms = cav_reward_terms(self._state, self.geometry, self._exit_x, collided, self.intention_length)
-        exited = self._status == EXITED
-        terms["success"] = (exited & ~self._was_exited).astype(np.float64)
-        self._was_exited = exited
-        return terms
+    def _cav_terms(self) -> dict[str, list[float]]:
+        state, n = self._state, self.n_cavs
+        return {"speed": rewards.speed(state, n), "collision": rewards.collision(self.tracker),
+                "intention": rewards.intention(state, n, self._exit_x, self.config.intention_length),
+                "success": rewards.flags(n, self.tracker.exited)}
 
     def _colour(self, k: int):
         from gitsr.envs.rendering import VEHICLE_COLOURS
@@ -318,4 +221,4 @@ class HighwayOffRampEnv(SumoTask):
         sumo = self.sumo
         exited = int(np.sum(self._status == EXITED))
         return (f"t = {sumo.simulation.getTime():5.1f} s   exited by their ramp: {exited}   "
-                f"collisions: {self._collisions}   return: {self._return:.1f}")
+                f"collisions: {self.tracker.collisions}   return: {self._return:.1f}")

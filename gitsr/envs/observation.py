@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 __all__ = ["SceneGeometry", "VehicleState", "ObservationBuilder", "SceneObservation", "build_observation",
-           "speed_term", "reward_terms", "cav_reward_terms", "n_features", "feature_names"]
+           "n_features", "feature_names"]
 
 # A stopped vehicle still shows in a grid (0 would read as an empty cell).
 MIN_OCCUPIED = 0.01
@@ -269,57 +269,3 @@ def build_observation(state: VehicleState, geo: SceneGeometry) -> dict[str, np.n
     """The observation of ``state``: see :class:`ObservationBuilder` for the keys."""
     return ObservationBuilder(geo)(state)
 
-
-def speed_term(state: VehicleState, geo: SceneGeometry) -> float:
-    """``R_speed``: the mean of ``v / v_max`` over present CAVs (0 if none); every task's speed term."""
-    n = geo.n_cavs
-    # a few CAVs: Python scalars beat a dozen NumPy calls on 4-element arrays
-    present, v = state.present[:n].tolist(), state.v[:n].tolist()
-    speeds = [v[i] for i in range(n) if present[i]]
-    return sum(speeds) / len(speeds) / geo.v_max if speeds else 0.0
-
-
-def reward_terms(
-    state: VehicleState,
-    geo: SceneGeometry,
-    exits: np.ndarray,
-    n_collisions: int,
-    intention_length: float = 50.0,
-) -> tuple[float, float, float]:
-    """The paper's three reward terms ``(R_speed, R_collision, R_intention)``.
-
-    Args:
-        state: the vehicles after the step.
-        geo: the scene geometry.
-        exits: ``(n_cavs,)`` x position of each CAV's own exit.
-        n_collisions: collisions involving a CAV in this step.
-        intention_length: ``L_I``, the length of the reward area before each exit.
-
-    ``R_speed`` is the mean of ``v / v_max`` over present CAVs (0 if none);
-    ``R_collision = -n_collisions``; ``R_intention`` sums ``1 - I / L_I`` over CAVs in
-    the rightmost lane at distance ``0 <= I <= L_I`` before their own exit (a CAV past
-    its exit earns none).
-    """
-    n = geo.n_cavs
-    present, x, lane = state.present[:n].tolist(), state.x[:n].tolist(), state.lane[:n].tolist()
-    r_speed = speed_term(state, geo)
-    r_intention = 0.0
-    for i, exit_x in enumerate(exits.tolist()):
-        dist = exit_x - x[i]
-        if present[i] and lane[i] == 0 and 0.0 <= dist <= intention_length:
-            r_intention += 1.0 - dist / intention_length
-    return r_speed, -float(n_collisions), r_intention
-
-
-def cav_reward_terms(state: VehicleState, geo: SceneGeometry, exits: np.ndarray, collided: np.ndarray,
-                     intention_length: float = 50.0) -> dict[str, np.ndarray]:
-    """Each CAV's own share of the paper's terms, ``(n_cavs,)`` each: ``speed`` its ``v / v_max``
-    (0 when absent), ``collision`` minus the collisions it was in (``collided``), ``intention``
-    its own ``1 - I / L_I`` (as in :func:`reward_terms`)."""
-    n = geo.n_cavs
-    present = state.present[:n]
-    dist = exits - state.x[:n]
-    zone = present & (state.lane[:n] == 0) & (dist >= 0.0) & (dist <= intention_length)
-    return {"speed": np.where(present, state.v[:n] / geo.v_max, 0.0),
-            "collision": -collided.astype(np.float64),
-            "intention": np.where(zone, 1.0 - dist / intention_length, 0.0)}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 import gymnasium as gym
@@ -11,6 +10,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from gitsr.envs.actions import KEEP
+from gitsr.envs.config import OffRampConfig
 from gitsr.envs.highway_offramp import CavStatus, HighwayOffRampEnv
 
 __all__ = ["CavParallelEnv", "HighwayOffRampParallelEnv", "PER_AGENT_KEYS", "agent_name"]
@@ -187,8 +187,8 @@ class HighwayOffRampParallelEnv(CavParallelEnv):
 
     metadata = {**CavParallelEnv.metadata, "name": "gitsr_highway_offramp_v0"}
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(HighwayOffRampEnv(**kwargs))
+    def __init__(self, config: OffRampConfig | None = None, /, **kwargs: Any) -> None:
+        super().__init__(HighwayOffRampEnv(config, **kwargs))
 
 
-HighwayOffRampParallelEnv.__init__.__signature__ = inspect.signature(HighwayOffRampEnv.__init__)  # type: ignore[attr-defined]
+HighwayOffRampParallelEnv.__signature__ = OffRampConfig.signature()  # type: ignore[attr-defined]

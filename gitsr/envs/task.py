@@ -1,18 +1,18 @@
 """What every gitsr driving task shares: the gymnasium API over SUMO, with the task's rules as hooks.
 
-A task (one file, e.g. ``highway_offramp.py``) subclasses :class:`SumoTask` and gives its
-road, routes, random departures, where each vehicle may start, how its CAVs are steered, what
-ends a CAV (exit, failure), its reward terms and its render caption. Everything else is
-here: the SUMO session (libsumo, or TraCI), loading and seeding, the CAVs' action semantics, collisions and
-arrivals, the one bulk state read per step, the observation, the reward as a weighted sum of
-named terms, the metrics, rendering, copies refused.
+A task (one file, e.g. ``highway_offramp.py``) is a configuration (:mod:`gitsr.envs.config`: its fields
+beside the shared ones) and a subclass of :class:`SumoTask` that builds its road and answers the hooks:
+its routes and random departures, where each vehicle may start, how its CAVs are steered, when a CAV is
+done (exit, failure), its reward terms and its render caption. Everything else is here: the SUMO session
+(libsumo, or TraCI), loading and seeding, the CAVs' action semantics, collisions and arrivals, the one bulk
+state read per step, the observation, the metrics, rendering, copies refused. Status changes belong to the
+:class:`~gitsr.envs.tracker.CavTracker`, rewards to :mod:`gitsr.envs.rewards`.
 """
 
 from __future__ import annotations
 
 import math
 import os
-from enum import IntEnum
 from pathlib import Path
 from typing import Any
 
@@ -20,131 +20,107 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from gitsr.envs.arguments import COUNT, NON_NEGATIVE, POSITIVE, REAL, Number
-from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, LAT_LEFT, LAT_RIGHT, N_ACTIONS, N_LAT, N_LON, compose, split
+from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, LAT_LEFT, LAT_RIGHT, N_ACTIONS, N_LAT, N_LON, compose
 from gitsr.envs.masking import action_mask
 from gitsr.envs.network import VEHICLE_LENGTH
 from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
-from gitsr.envs.sumo import BACKENDS, Departure, open_session
+from gitsr.envs.config import CAV_SAFETY_MODES, OWNED_SUMO_OPTIONS, TaskConfig
+from gitsr.envs.rewards import Reward
+from gitsr.envs.sumo import Departure, open_session
+from gitsr.envs.tracker import ABSENT, DRIVING, EXITED, LEFT_END, CavStatus, CavTracker
 
-__all__ = ["SumoTask", "CavStatus", "CAV_SAFETY_MODES", "OWNED_SUMO_OPTIONS", "COMMON_NUMBERS", "sumo_lane_index"]
-
-# SUMO options the env sets itself (with their short forms): the metrics, the collision rules and the
-# scenario depend on them, so ``sumo_args`` may not change them
-OWNED_SUMO_OPTIONS = frozenset({
-    "--net-file", "-n", "--additional-files", "-a", "--route-files", "-r", "--configuration-file", "-c",
-    "--step-length", "--seed", "--random", "--begin", "-b", "--end", "-e",
-    "--collision.action", "--collision.mingap-factor", "--collision.check-junctions", "--time-to-teleport",
-})
-
-
-#: ``cav_safety`` -> (SUMO speed mode, lane-change mode) of agent-driven CAVs. "off": the agent's commands
-#: are executed as given (speed mode 0: no safe-speed, acceleration or right-of-way checks; lane-change
-#: mode 0: no lane change of SUMO's own and requested changes made regardless of others). "sumo": the
-#: commands are executed only as far as SUMO's safety rules allow (speed mode 31: safe speed, bounded
-#: acceleration and deceleration, right of way; lane-change mode 512: SUMO still makes no lane change of its
-#: own, and a requested change waits until it respects the other drivers' speed and braking gaps).
-#: "shield": SUMO's modes as for "off", and the joint action is made safe first by
-#: :func:`gitsr.envs.shield.shield` (the executed actions are in ``info["executed_action"]``).
-CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512), "shield": (0, 0)}
-
-
-class CavStatus(IntEnum):
-    """Codes of ``info["cav_status"]``."""
-
-    PENDING = 0  #: not yet on the road
-    DRIVING = 1  #: on the road
-    EXITED = 2  #: reached its goal (its ramp, the road's end): success
-    COLLIDED = 3  #: removed after a collision
-    LEFT_END = 4  #: failed otherwise: drove off the road's end having missed its ramp, or could not merge
-    ABSENT = 5  #: not in this episode's hand-made scenario (not counted in the metrics)
-
-
-# CavStatus codes as plain ints for the per-step NumPy work: comparing an array with an IntEnum member costs
-# NumPy several failed attribute look-ups on the enum class (about 20 us a step of 200, measured)
-PENDING, DRIVING, EXITED, COLLIDED, LEFT_END, ABSENT = (int(s) for s in CavStatus)
-
-#: What each numeric argument every task has may be (a task's ``NUMBERS`` adds its own): checked, all in one
-#: place, first thing in the task's constructor. The bounds past "finite and positive" keep an episode
-#: finite: SUMO's time resolution is 1 ms, and ``reset`` steps through the whole departure window.
-COMMON_NUMBERS: dict[str, Number] = {
-    "n_cavs": Number(low=1, integer=True), "n_hdvs": COUNT,
-    "v_max": POSITIVE, "step_length": Number(low=0.001, high=60.0),
-    "hdv_depart_speed": NON_NEGATIVE, "cav_depart_speed": NON_NEGATIVE,
-    "depart_window": Number(low=0.0, high=3600.0),
-    "accel": POSITIVE, "decel": POSITIVE, "perception_range": POSITIVE,
-    "grid_cells": Number(low=3, high=2001, integer=True),
-    "w_speed": REAL, "w_collision": REAL,
-    "max_episode_steps": Number(low=1, integer=True),
-}
+__all__ = ["SumoTask", "CavStatus", "CAV_SAFETY_MODES", "OWNED_SUMO_OPTIONS", "sumo_lane_index"]
 
 
 class SumoTask(gym.Env):
     """The shared machinery of a multi-CAV task on SUMO; see the module docstring.
 
-    The common arguments (each task's docstring gives them with its own): ``n_cavs``,
-    ``n_hdvs``, ``v_max``, ``step_length``, ``hdv_depart_speed``, ``cav_depart_speed``,
-    ``depart_window``, ``accel``, ``decel``, ``perception_range``, ``grid_cells``, ``w_speed``,
-    ``w_collision``, ``max_episode_steps``, ``cav_control``, ``cav_safety``, ``action_mask``,
-    ``sumo_args``, ``render_mode``.
+    ``SumoTask(config=None, /, **fields)``: the task's configuration (its :attr:`Config`), or its fields as
+    keywords, or a configuration with some fields replaced; checked as a whole first
+    (:meth:`gitsr.envs.config.TaskConfig.from_kwargs`: an unknown field is refused naming the known ones).
+    ``env.config`` is the configuration; the constructor's signature lists every field with its default.
 
-    A subclass sets, before calling :meth:`_setup`: ``self.network`` (with ``net_file``,
-    ``v_max``, ``length``), ``self._vtypes`` (the vehicle-type file), ``self.n_cav_types``,
-    ``self._cav_vtype`` (per CAV: its type code ``1..n_cav_types``), and the reward weights
-    ``self.reward_weights`` (term name -> weight; ``info["reward_<name>"]`` holds each term).
+    A task sets :attr:`Config` and builds its road in :meth:`_build`, which sets ``self.network`` (with
+    ``net_file``, ``v_max``, ``length``), ``self._vtypes`` (the vehicle-type file), ``self.n_cav_types``,
+    ``self._cav_vtype`` (per CAV: its type code ``1..n_cav_types``), ``self._rows`` (lane id -> observation
+    row) and ``self.reward`` (its :class:`~gitsr.envs.rewards.Reward`), and returns the scene geometry.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
-    #: the task's numeric arguments and what each may be (:mod:`gitsr.envs.arguments`)
-    NUMBERS: dict[str, Number] = COMMON_NUMBERS
+    #: the task's configuration class
+    Config: type[TaskConfig] = TaskConfig
 
-    # set by the task before _setup (see the class docstring)
+    # set by the task in _build (see the class docstring)
     network: Any
     _vtypes: Path
     n_cav_types: int
     _cav_vtype: tuple[int, ...]
-    reward_weights: dict[str, float]
+    _rows: dict[str, int]
+    reward: Reward
+    #: the rows' lanes on which ``_outcome`` is asked too (it always is on a lane that is no row)
+    _outcome_lanes: frozenset[str] = frozenset()
 
-    # ------------------------------------------------------------------ set-up
-    def _common_args(self, n_cavs, n_hdvs, v_max, step_length, hdv_depart_speed, cav_depart_speed, depart_window,
-                     accel, decel, max_episode_steps, cav_control, sumo_args, render_mode, grid_cells,
-                     cav_safety: str = "off", action_mask: bool = False, sumo_backend: str = "auto") -> None:
-        # the numbers were checked by the task's check_numbers(self.NUMBERS, ...); what remains relates them
-        for name, speed in (("hdv_depart_speed", hdv_depart_speed), ("cav_depart_speed", cav_depart_speed)):
-            if speed > v_max:
-                raise ValueError(f"{name} must be at most v_max={v_max}, got {speed}")
-        if grid_cells % 2 == 0:
-            raise ValueError(f"grid_cells must be odd, got {grid_cells}")
-        if cav_control not in ("agent", "sumo"):
-            raise ValueError(f"cav_control must be 'agent' or 'sumo', got {cav_control!r}")
-        if cav_safety not in CAV_SAFETY_MODES:
-            raise ValueError(f"cav_safety must be one of {sorted(CAV_SAFETY_MODES)}, got {cav_safety!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r} is not supported; supported: {self.metadata['render_modes']}")
-        if isinstance(sumo_args, str):
-            raise ValueError(f"sumo_args must be a list of options, not one string: {sumo_args!r}")
-        owned = sorted({str(a).split("=", 1)[0] for a in sumo_args} & OWNED_SUMO_OPTIONS)
-        if owned:
-            raise ValueError(f"sumo_args may not set {owned}: the env sets these itself (its metrics, collision "
-                             "rules and scenario depend on them); use the env's own arguments (e.g. step_length)")
-        self.n_cavs, self.n_hdvs = int(n_cavs), int(n_hdvs)
-        self.n_vehicles = self.n_cavs + self.n_hdvs
-        self.step_length = float(step_length)
-        self.hdv_depart_speed, self.cav_depart_speed = float(hdv_depart_speed), float(cav_depart_speed)
-        self.depart_window = float(depart_window)
-        self.accel, self.decel = float(accel), float(decel)
-        self.max_episode_steps = int(max_episode_steps)
-        self.cav_control, self.cav_safety = cav_control, cav_safety
-        if not isinstance(action_mask, bool):
-            raise ValueError(f"action_mask must be true or false, got {action_mask!r}")
-        self.masks_actions = action_mask
-        self.sumo_args = tuple(str(a) for a in sumo_args)
-        self.render_mode = render_mode
-        if sumo_backend not in BACKENDS:
-            raise ValueError(f"sumo_backend must be one of {list(BACKENDS)}, got {sumo_backend!r}")
-        self.sumo_backend = sumo_backend
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.__signature__ = cls.Config.signature()  # type: ignore[attr-defined]
+
+    def __init__(self, config: TaskConfig | None = None, /, **fields: Any) -> None:
+        super().__init__()
+        self.config = self.Config.from_kwargs(fields, base=config)  # all checked before anything is built
         self._session: Any = None
         self._closed = False
+        self._setup(self._build())
+
+    # ------------------------------------------------------------------ the configuration, as attributes
+    @property
+    def n_cavs(self) -> int:
+        return self.config.n_cavs
+
+    @property
+    def n_hdvs(self) -> int:
+        return self.config.n_hdvs
+
+    @property
+    def n_vehicles(self) -> int:
+        return self.config.n_cavs + self.config.n_hdvs
+
+    @property
+    def step_length(self) -> float:
+        return self.config.step_length
+
+    @property
+    def max_episode_steps(self) -> int:
+        return self.config.max_episode_steps
+
+    @property
+    def cav_control(self) -> str:
+        return self.config.cav_control
+
+    @property
+    def cav_safety(self) -> str:
+        return self.config.cav_safety
+
+    @property
+    def sumo_backend(self) -> str:
+        return self.config.sumo_backend
+
+    @property
+    def render_mode(self) -> str | None:  # type: ignore[override]
+        return self.config.render_mode
+
+    @property
+    def masks_actions(self) -> bool:
+        return self.config.action_mask
+
+    @property
+    def reward_weights(self) -> dict[str, float]:
+        """Term name -> weight (``info["reward_<name>"]`` holds each term, weighted or not)."""
+        return self.reward.weights
+
+    # ------------------------------------------------------------------ set-up
+    def _build(self) -> SceneGeometry:
+        """The task's road, vehicle types, lane rows and reward (see the class docstring)."""
+        raise NotImplementedError
 
     def _setup(self, geometry: SceneGeometry) -> None:
         """After the subclass has its road: the observation, the spaces, the slots."""
@@ -161,8 +137,15 @@ class SumoTask(gym.Env):
         self._slot = {vid: k for k, vid in enumerate(self._ids)}
         self._vtype = np.array(list(self._cav_vtype) + [self.n_cav_types + 1] * self.n_hdvs, np.int64)
         self._mask: np.ndarray | None = None  # the action mask of the current observation, where computed
+        self._lane_cache: dict[str, tuple[Any, int, int]] = {}  # _lane_facts
+        self.tracker = CavTracker(self.n_cavs)
         self._reset_task()  # so that load_scenario works before any reset too (the benchmarks' bare loops)
         self._needs_reset = True
+
+    @property
+    def _status(self) -> np.ndarray:
+        """Each CAV's :class:`CavStatus` code (the tracker's)."""
+        return self.tracker.status
 
     def __deepcopy__(self, memo):
         raise TypeError(self._no_copy())
@@ -181,7 +164,7 @@ class SumoTask(gym.Env):
         """The random scenario: every vehicle (HDVs first) draws a departure time on the step grid in
         ``[0, depart_window]``, then a lane of the road (``_start_lane`` maps it to the task's own)."""
         rng = self.np_random
-        n_slots = int(round(self.depart_window / self.step_length)) + 1
+        n_slots = int(round(self.config.depart_window / self.step_length)) + 1
         deps = []
         for kind, n in (("hdv", self.n_hdvs), ("cav", self.n_cavs)):
             for i in range(n):
@@ -205,19 +188,40 @@ class SumoTask(gym.Env):
 
     def _steer(self, i: int, vid: str, lane: int | None, edge: Any) -> None:
         """After CAV ``i``'s action was applied: the task's routing (e.g. onto a ramp); ``lane`` is SUMO's
-        index of the lane it was on before the action (``None`` inside a junction, where ``edge`` is)."""
+        index of the lane it was on before the action (``None`` inside a junction, where ``edge`` is). The one
+        hook that acts (on SUMO's routes); the others only answer."""
 
     def _lane_edge(self, lane_id: str) -> Any:
         """The road edge a lane id belongs to, or ``None`` inside a junction (no lane change there)."""
         raise NotImplementedError
 
-    def _lane_row(self, k: int, vid: str, lane_id: str) -> int | None:
-        """The observation row of vehicle slot ``k`` on ``lane_id``, or ``None`` once it is done
-        (the hook then sets its status and removes it from the simulation).
+    def _outcome(self, i: int, vid: str, lane_id: str) -> int | None:
+        """Whether driving CAV ``i``, now on ``lane_id``, is done there: ``EXITED`` (e.g. on its own ramp),
+        ``LEFT_END`` (e.g. at the end of the acceleration lane) or ``None`` (it drives on). A CAV that is done
+        is taken out of the simulation. Asked where ``lane_id`` is no row of ``self._rows``, or one of
+        ``self._outcome_lanes`` (each step's question costs: the rows are where CAVs drive on).
 
-        A row is not SUMO's lane index (the merge task's row 0 is the ramp side), but on every edge the
-        rows of its lanes must be consecutive in SUMO's order (``row = first_row(edge) + lane index``), so
-        that one lane to the left is one row up: the action mask finds a change's neighbours by row."""
+        Every other lane a vehicle is on must be a row of ``self._rows``. A row is not SUMO's lane index (the
+        merge task's row 0 is the ramp side), but on every edge the rows of its lanes must be consecutive in
+        SUMO's order (``row = first_row(edge) + lane index``), so that one lane to the left is one row up: the
+        action mask finds a change's neighbours by row."""
+        return None
+
+    def _arrival_outcome(self, i: int) -> int:
+        """The status of driving CAV ``i`` that left SUMO by its route's end (default: failed)."""
+        return LEFT_END
+
+    def _milestone_due(self, dep: Departure) -> bool:
+        """Whether a CAV departing so has the task's milestone to reach (the merge task: a ramp CAV on the
+        ramp has a merge to make); default: no task milestone."""
+        return False
+
+    def _reaches_milestone(self, i: int, row: int) -> bool:
+        """Whether CAV ``i``, due its milestone, reached it by being in observation row ``row`` now."""
+        return False
+
+    def _cav_terms(self) -> dict[str, list[float]]:
+        """Each CAV's raw value of each of the task's reward terms in this step (:mod:`gitsr.envs.rewards`)."""
         raise NotImplementedError
 
     def _n_lanes_at(self, edge: Any) -> int:
@@ -229,24 +233,23 @@ class SumoTask(gym.Env):
         change is made (keep lane; inside a junction; no such lane on the edge). The one place a lateral
         action becomes a lane: from SUMO's own lane index of the CAV, never from its observation row."""
         change = LANE_CHANGE[lat]
-        lane_id = self._lane_id[i]
-        edge = self._lane_edge(lane_id)
-        if not change or edge is None:
+        if not change:
             return None
-        target = sumo_lane_index(lane_id) + change
-        return target if 0 <= target < self._n_lanes_at(edge) else None
+        edge, index, n_lanes = self._lane_facts(self._lane_id[i])
+        if edge is None:
+            return None
+        target = index + change
+        return target if 0 <= target < n_lanes else None
 
-    def _on_arrival(self, i: int) -> None:
-        """CAV ``i`` arrived (left SUMO by its route's end) while driving."""
-        self._status[i] = LEFT_END
-
-    def _reward_terms(self, n_collisions: int) -> dict[str, float]:
-        raise NotImplementedError
-
-    def _cav_reward_terms(self, collided: np.ndarray) -> dict[str, np.ndarray] | None:
-        """Each CAV's own reward terms ``(n_cavs,)`` by name (``collided``: collisions each CAV was in this
-        step), for ``info["cav_reward"]``; ``None``: the task has no per-CAV rewards."""
-        return None
+    def _lane_facts(self, lane_id: str) -> tuple[Any, int, int]:
+        """``(edge, SUMO lane index, lanes a CAV may change among there)`` of a lane (``edge`` ``None`` inside a
+        junction), from the hooks ``_lane_edge`` and ``_n_lanes_at``; kept per lane id, a road's lanes being few."""
+        facts = self._lane_cache.get(lane_id)
+        if facts is None:
+            edge = self._lane_edge(lane_id)
+            facts = (edge, sumo_lane_index(lane_id), self._n_lanes_at(edge)) if edge is not None else (None, -1, 0)
+            self._lane_cache[lane_id] = facts
+        return facts
 
     def _caption(self) -> str:
         raise NotImplementedError
@@ -269,7 +272,7 @@ class SumoTask(gym.Env):
             "--no-step-log": "true",
             "--no-warnings": "true",
         }
-        return [item for pair in ours.items() for item in pair] + list(self.sumo_args)
+        return [item for pair in ours.items() for item in pair] + list(self.config.sumo_args)
 
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -289,9 +292,8 @@ class SumoTask(gym.Env):
         self._reset_task()
         self.load_scenario(self._sumo_options(int(self.np_random.integers(0, 2**31 - 1))), departures)
 
-        C = self.n_cavs
-        self._status = np.full(C, ABSENT, np.int64)
-        self._status[[d.index for d in departures if d.kind == "cav"]] = PENDING
+        self.tracker.start([d.index for d in departures if d.kind == "cav"],
+                           [d.index for d in departures if d.kind == "cav" and self._milestone_due(d)])
         self._lane_id = [""] * self.n_vehicles
         self._state = VehicleState.empty(self.n_vehicles)
         self._state.vtype[:] = self._vtype
@@ -299,13 +301,12 @@ class SumoTask(gym.Env):
         self._crashes: list[tuple[float, float]] = []
         self._t = 0
         self._return = 0.0
-        self._collisions = 0
         self._speed_sum = 0.0
         self._cav_steps = 0
         sumo = self.sumo
-        for _ in range(int(np.ceil((self.depart_window + 60.0) / self.step_length))):
+        for _ in range(int(np.ceil((self.config.depart_window + 60.0) / self.step_length))):
             sumo.simulationStep()
-            self._after_sumo_step()
+            self._after_sumo_step()  # its events belong to the first step
             if (self._status == DRIVING).any():
                 break
         else:
@@ -348,30 +349,22 @@ class SumoTask(gym.Env):
             self._apply(action)
         sumo = self.sumo
         sumo.simulationStep()
-        n_collisions = self._after_sumo_step()
+        self._after_sumo_step()
         self._t += 1
 
-        state = self._state
-        terms = self._reward_terms(n_collisions)
-        reward = 0.0  # 0.0 + w1 t1 + w2 t2 + ... is w1 t1 + w2 t2 + ... to the last bit
-        for name, weight in self.reward_weights.items():
-            reward += weight * terms[name]
+        tracker, state, n = self.tracker, self._state, self.n_cavs
+        present = state.present[:n].tolist()
+        terms, reward, cav_reward = self.reward(self._cav_terms(), present, tracker.n_collisions)
         self._return += reward
-        n_present = int(np.count_nonzero(state.present[: self.n_cavs]))
+        n_present = sum(present)
         self._speed_sum += terms["speed"] * self.network.v_max * n_present
         self._cav_steps += n_present
 
-        terminated = bool(self._status.min() >= EXITED)  # every CAV done or absent
+        terminated = tracker.all_done
         truncated = not terminated and self._t >= self.max_episode_steps
         info = {**{f"reward_{name}": value for name, value in terms.items()},
-                "collisions": n_collisions, "cav_status": self._status.copy(),
-                "time": sumo.simulation.getTime()}
-        cav_terms = self._cav_reward_terms(self._collided)
-        if cav_terms is not None:
-            cav_reward = np.zeros(self.n_cavs)
-            for name, weight in self.reward_weights.items():
-                cav_reward += weight * cav_terms[name]
-            info["cav_reward"] = cav_reward
+                "collisions": tracker.n_collisions, "cav_status": tracker.status.copy(),
+                "time": sumo.simulation.getTime(), "cav_reward": cav_reward}
         if shielded is not None:
             info["executed_action"], info["shield_replaced"] = shielded
         if terminated or truncated:
@@ -393,7 +386,7 @@ class SumoTask(gym.Env):
                 can_change[i, [LAT_LEFT, LAT_RIGHT]] = False
                 if mask is not None:  # as action_mask's rule 1 for this can_change
                     mask[i, [compose(lat, lon) for lat in (LAT_LEFT, LAT_RIGHT) for lon in range(N_LON)]] = 0
-        return shield(self._state, self.n_cavs, action, can_change, self.step_length, self.accel, self.decel,
+        return shield(self._state, self.n_cavs, action, can_change, self.step_length, self.config.accel, self.config.decel,
                       self.network.v_max, mask=mask)
 
     def _observe(self) -> dict[str, np.ndarray]:
@@ -407,7 +400,8 @@ class SumoTask(gym.Env):
     def allowed_actions(self) -> np.ndarray:
         """``(n_cavs, 9)`` int8: which actions each CAV may take now (:func:`gitsr.envs.masking.action_mask`:
         lane changes that exist, gaps that are safe; keep lane and decelerate is always allowed)."""
-        return action_mask(self._state, self.n_cavs, self._can_change(), self.step_length, self.accel, self.decel,
+        cfg = self.config
+        return action_mask(self._state, self.n_cavs, self._can_change(), self.step_length, cfg.accel, cfg.decel,
                            self.network.v_max)
 
     def _can_change(self) -> np.ndarray:
@@ -424,7 +418,7 @@ class SumoTask(gym.Env):
         """The paper's four metrics of the episode so far."""
         return {
             "success_rate": float(np.mean(self._status[self._status != ABSENT] == EXITED)),
-            "collisions": float(self._collisions),
+            "collisions": float(self.tracker.collisions),
             "mean_speed": self._speed_sum / self._cav_steps if self._cav_steps else 0.0,
             "return": float(self._return),
         }
@@ -501,68 +495,65 @@ class SumoTask(gym.Env):
 
     def _depart_speed(self, dep: Departure) -> float:
         return dep.speed if dep.speed is not None else (
-            self.cav_depart_speed if dep.kind == "cav" else self.hdv_depart_speed)
+            self.config.cav_depart_speed if dep.kind == "cav" else self.config.hdv_depart_speed)
 
     # ------------------------------------------------------------------ per step
     def _check_action(self, action) -> list[int]:
         a = np.asarray(action)
         if a.shape != (self.n_cavs,):
             raise ValueError(f"action must have shape ({self.n_cavs},), one value per CAV; got shape {a.shape}")
-        if a.dtype.kind not in "iu":
+        integers = a.dtype.kind in "iu"
+        if not integers:
             if a.dtype.kind != "f" or not np.all(np.isfinite(a)) or not np.all(a == np.round(a)):
                 raise ValueError(f"actions must be integers in 0..{N_ACTIONS - 1}, got {action!r}")
-        a = a.tolist()
-        if min(a) < 0 or max(a) > N_ACTIONS - 1:
-            raise ValueError(f"actions must be integers in 0..{N_ACTIONS - 1}, got {a}")
-        return [int(v) for v in a]
+        values = a.tolist()
+        if min(values) < 0 or max(values) > N_ACTIONS - 1:
+            raise ValueError(f"actions must be integers in 0..{N_ACTIONS - 1}, got {values}")
+        return values if integers else [int(v) for v in values]
 
     def _apply(self, action: list[int]) -> None:
         """Each driving CAV's action: a lane change within the step (none inside a junction or off
         the road), and its speed changed by ``accel``/``decel`` times the step, within ``[0, v_max]``."""
-        sumo = self.sumo
-        state, status, v_max = self._state, self._status, self.network.v_max
-        dv = (self.accel * self.step_length, 0.0, -self.decel * self.step_length)
-        speeds = state.v.tolist()
+        vehicle = self.sumo.vehicle
+        v_max, step, lane_ids, ids = self.network.v_max, self.step_length, self._lane_id, self._ids
+        dv = (self.config.accel * step, 0.0, -self.config.decel * step)
+        speeds, status = self._state.v.tolist(), self._status.tolist()
         for i, a in enumerate(action):
             if status[i] != DRIVING:
                 continue  # absent CAVs ignore their actions
-            vid = self._ids[i]
-            lat, lon = split(a)
-            target = self._change_target(i, lat)
-            if target is not None:
-                sumo.vehicle.changeLane(vid, target, self.step_length)
-            sumo.vehicle.setSpeed(vid, min(max(speeds[i] + dv[lon], 0.0), v_max))
-            lane_id = self._lane_id[i]
-            edge = self._lane_edge(lane_id)
-            self._steer(i, vid, sumo_lane_index(lane_id) if edge is not None else None, edge)
+            vid = ids[i]
+            lat, lon = divmod(a, N_LON)  # gitsr.envs.actions.split
+            if lat != LAT_KEEP:
+                target = self._change_target(i, lat)
+                if target is not None:
+                    vehicle.changeLane(vid, target, step)
+            vehicle.setSpeed(vid, min(max(speeds[i] + dv[lon], 0.0), v_max))
+            edge, index, _ = self._lane_facts(lane_ids[i])
+            self._steer(i, vid, index if edge is not None else None, edge)
 
-    def _after_sumo_step(self) -> int:
-        """Collisions, arrivals, departures and the bulk state read; returns CAV collisions."""
-        sumo, session = self.sumo, self._session
-        status, slot, C = self._status, self._slot, self.n_cavs
-        n_collisions = 0
-        self._collided = np.zeros(C, np.int64)
+    def _after_sumo_step(self) -> None:
+        """The step's collisions, arrivals and departures (to the tracker) and the bulk state read."""
+        sumo, session, tracker = self.sumo, self._session, self.tracker
+        status, slot, C = tracker.status, self._slot, self.n_cavs
+        tracker.begin()
         collisions, arrived, departed = session.events()
         # collisions first: with --collision.action remove a crashed vehicle is also "arrived"
         for col in collisions:
             hit = [slot[v] for v in (col.collider, col.victim) if v in slot and slot[v] < C]
             if hit:
-                n_collisions += 1
-                status[hit] = COLLIDED
-                self._collided[hit] += 1
+                tracker.collide(hit)
                 both = [slot[v] for v in (col.collider, col.victim) if v in slot]
                 self._crashes.append((float(self._state.x[both].mean()), float(self._y[both].mean())))
-        self._collisions += n_collisions
         for vid in arrived:
             k = slot[vid]
             if k < C and status[k] == DRIVING:
-                self._on_arrival(k)
+                tracker.finish(k, self._arrival_outcome(k))
         for vid in departed:
             self._awaited.pop(vid, None)
             session.subscribe(vid)
             k = slot[vid]
             if k < C:
-                status[k] = DRIVING
+                tracker.depart(k)
                 if self.cav_control == "agent":
                     speed_mode, lane_change_mode = CAV_SAFETY_MODES[self.cav_safety]
                     sumo.vehicle.setLaneChangeMode(vid, lane_change_mode)
@@ -570,18 +561,27 @@ class SumoTask(gym.Env):
 
         if self._awaited:
             self._warn_delayed(sumo.simulation.getTime())
-        lane_ids = self._lane_id
+        lane_ids, rows, watched = self._lane_id, self._rows, self._outcome_lanes
         slots, xs, ys, vs, lanes = [], [], [], [], []
         for vid, (pos, speed, lane_id) in session.read().items():
             k = slot[vid]
-            lane = self._lane_row(k, vid, lane_id)
-            if lane is None:
-                continue
+            row = rows.get(lane_id)
+            if k < C:
+                outcome = self._outcome(k, vid, lane_id) if row is None or lane_id in watched else None
+                if outcome is not None:  # done where it is: off the road
+                    tracker.finish(k, outcome)
+                    self._remove(vid)
+                    continue
+                if row is not None and tracker.milestone_due(k) and self._reaches_milestone(k, row):
+                    tracker.reach_milestone(k)
+            if row is None:
+                raise RuntimeError(f"{vid} is on lane {lane_id!r}, which is no lane of {type(self).__name__}'s road "
+                                   "(nor a CAV's goal)")
             slots.append(k)
             xs.append(pos[0])
             ys.append(pos[1])
             vs.append(speed)
-            lanes.append(lane)
+            lanes.append(row)
             lane_ids[k] = lane_id
         state = self._state
         state.present[:] = False
@@ -590,7 +590,6 @@ class SumoTask(gym.Env):
         self._y[slots] = ys
         state.v[slots] = np.minimum(vs, self.network.v_max)
         state.lane[slots] = lanes
-        return n_collisions
 
     @property
     def sumo(self) -> Any:

@@ -15,15 +15,14 @@ TASKS = {"offramp": HighwayOffRampEnv, "merge": HighwayMergeEnv}
 
 
 def _numeric_parameters(cls) -> set[str]:
-    sig = inspect.signature(cls.__init__)
-    return {name for name, p in sig.parameters.items()
-            if any(t in str(p.annotation) for t in ("int", "float")) and name != "self"}
+    sig = inspect.signature(cls)  # the constructor's: every field of the task's configuration
+    return {name for name, p in sig.parameters.items() if any(t in str(p.annotation) for t in ("int", "float"))}
 
 
 @pytest.mark.parametrize("task", TASKS)
 def test_every_numeric_argument_has_a_rule(task):
     cls = TASKS[task]
-    assert _numeric_parameters(cls) == set(cls.NUMBERS)
+    assert _numeric_parameters(cls) == set(cls.Config.numbers())
 
 
 def _bad_values(rule: Number):
@@ -38,13 +37,13 @@ def _bad_values(rule: Number):
         yield None
 
 
-CASES = [(task, name, value) for task, cls in TASKS.items() for name, rule in cls.NUMBERS.items()
+CASES = [(task, name, value) for task, cls in TASKS.items() for name, rule in cls.Config.numbers().items()
          for value in _bad_values(rule)]
 
 
 @pytest.mark.parametrize("task, name, value", CASES, ids=[f"{t}-{n}-{v!r}" for t, n, v in CASES])
 def test_a_bad_number_is_refused_naming_it_before_anything_is_built(task, name, value, tmp_path):
-    rule = TASKS[task].NUMBERS[name]
+    rule = TASKS[task].Config.numbers()[name]
     if rule.each:
         value = [value]
     cache = tmp_path / "networks"

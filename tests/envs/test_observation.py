@@ -1,10 +1,9 @@
-"""Observation arrays and reward terms on hand-built scenes (no simulator needed)."""
+"""Observation arrays on hand-built scenes (no simulator needed)."""
 
 import numpy as np
 import pytest
 
-from gitsr.envs.observation import (MIN_OCCUPIED, ObservationBuilder, SceneGeometry, VehicleState, build_observation,
-                                    reward_terms)
+from gitsr.envs.observation import MIN_OCCUPIED, ObservationBuilder, SceneGeometry, VehicleState, build_observation
 from tests.envs.reference import reference_observation
 
 GEO = SceneGeometry(road_length=400.0, n_lanes=3, v_max=25.0, n_cavs=2, n_exits=2)
@@ -110,24 +109,6 @@ def test_permuting_hdv_slots_permutes_rows():
     np.testing.assert_array_equal(b["adjacency"], a["adjacency"][np.ix_(perm, perm)])
     np.testing.assert_array_equal(b["agent_grid"], a["agent_grid"])
     np.testing.assert_array_equal(b["scene_grid"], a["scene_grid"])
-
-
-def test_reward_terms_on_crafted_states():
-    exits = np.array([250.0, 370.0])
-    # CAV 0 in lane 0 30 m before its exit (intention 1 - 30/50), CAV 1 in lane 1 (none), speeds 20 and 10
-    s = scene([(0, 220.0, 20.0, 0, 1), (1, 360.0, 10.0, 1, 2)])
-    r_speed, r_coll, r_int = reward_terms(s, GEO, exits, n_collisions=2)
-    assert r_speed == pytest.approx((20 + 10) / 2 / 25)
-    assert r_coll == -2.0
-    assert r_int == pytest.approx(1 - 30 / 50)
-    # both in lane 0: exit-2 CAV 10 m before 370; a CAV 60 m before its exit earns nothing
-    s = scene([(0, 190.0, 20.0, 0, 1), (1, 360.0, 10.0, 0, 2)])
-    assert reward_terms(s, GEO, exits, 0)[2] == pytest.approx(1 - 10 / 50)
-    # an exit-1 CAV past 250 (on the main road, missed) earns none, even in lane 0 before exit 2
-    s = scene([(0, 340.0, 20.0, 0, 1)])
-    assert reward_terms(s, GEO, exits, 0) == (pytest.approx(0.8), -0.0, 0.0)
-    # no CAV present: speed term 0
-    assert reward_terms(scene([(2, 100.0, 5.0, 0, 3)]), GEO, exits, 0) == (0.0, -0.0, 0.0)
 
 
 def test_geometry_validation():

@@ -1,0 +1,84 @@
+"""Task configurations: typed, frozen, checked in one place, unknown keys refused with the known ones named."""
+
+import dataclasses
+import inspect
+
+import pytest
+
+from gitsr.envs import HighwayMergeEnv, HighwayOffRampEnv, check_env_args
+from gitsr.envs.config import MergeConfig, OffRampConfig, TaskConfig
+
+
+def test_shared_fields_are_declared_once():
+    shared = {f.name for f in dataclasses.fields(TaskConfig)}
+    own = {cls: {f.name for f in dataclasses.fields(cls)} - shared for cls in (OffRampConfig, MergeConfig)}
+    assert own[OffRampConfig] == {"cav_exits", "exits", "intention_length", "w_intention", "w_success"}
+    assert own[MergeConfig] == {"n_ramp_cavs", "n_ramp_hdvs", "merge_x", "accel_length", "ramp_length", "w_merge"}
+
+
+def test_frozen_and_converted():
+    cfg = OffRampConfig(exits=[200, 300.5], sumo_args=["--no-internal-links"], n_hdvs=6)
+    assert cfg.exits == (200.0, 300.5) and type(cfg.exits[0]) is float and cfg.sumo_args == ("--no-internal-links",)
+    assert cfg.exit_of_cav == (1, 1, 2, 2)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.n_hdvs = 3  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("cls, key, hint", [
+    (OffRampConfig, "n_hdv", "did you mean 'n_hdvs'"),
+    (MergeConfig, "merge_xx", "did you mean 'merge_x'"),
+    (OffRampConfig, "zzz", ""),
+])
+def test_an_unknown_key_is_refused_naming_the_known_ones(cls, key, hint):
+    with pytest.raises(ValueError, match=rf"takes no argument '{key}'") as err:
+        cls.from_kwargs({key: 1})
+    message = str(err.value)
+    assert "n_cavs, n_hdvs" in message and "sumo_backend" in message and "\n" not in message
+    if hint:
+        assert hint in message
+
+
+def test_the_env_refuses_an_unknown_keyword_before_building_anything(tmp_path):
+    with pytest.raises(ValueError, match="HighwayOffRampEnv takes no argument 'w_merge'"):
+        HighwayOffRampEnv(w_merge=1.0, network_cache=tmp_path / "nets")
+    assert not (tmp_path / "nets").exists()
+    with pytest.raises(ValueError, match="HighwayMergeEnv takes a MergeConfig, got a OffRampConfig"):
+        HighwayMergeEnv(OffRampConfig())
+    with pytest.raises(ValueError, match=r"gitsr/HighwayMerge-v0 \(HighwayMergeEnv\) takes no argument 'exits'"):
+        check_env_args("gitsr/HighwayMerge-v0", {"exits": [100.0]})
+
+
+def test_relations_are_checked_in_the_configuration():
+    with pytest.raises(ValueError, match="cav_exits must give an exit in 1..2 for each of the 2 CAVs"):
+        OffRampConfig(n_cavs=2, cav_exits=(1, 3))
+    with pytest.raises(ValueError, match="n_ramp_cavs must be in 0..n_cavs=2"):
+        MergeConfig(n_cavs=2, n_ramp_cavs=3)
+    with pytest.raises(ValueError, match="cav_depart_speed must be at most v_max=8.0"):
+        TaskConfig(v_max=8.0)
+    with pytest.raises(ValueError, match=r"cav_safety must be one of \['off', 'shield', 'sumo'\], got 'on'"):
+        TaskConfig(cav_safety="on")
+    with pytest.raises(ValueError, match="action_mask must be true or false, got 1"):
+        TaskConfig(action_mask=1)
+    # replacing a field checks the whole configuration again
+    with pytest.raises(ValueError, match="cav_exits must give an exit"):
+        OffRampConfig.from_kwargs({"n_cavs": 3}, base=OffRampConfig(cav_exits=(1, 2, 1, 2)))
+
+
+def test_an_env_from_a_configuration(make_env):
+    env = make_env(n_cavs=2, n_hdvs=1)
+    base = env.config
+    assert isinstance(base, OffRampConfig) and (base.n_cavs, base.n_hdvs) == (2, 1) and env.n_cavs == 2
+    other = HighwayOffRampEnv(base, n_hdvs=0)
+    try:
+        assert other.config == dataclasses.replace(base, n_hdvs=0) and other.n_hdvs == 0 and env.n_hdvs == 1
+    finally:
+        other.close()
+
+
+def test_the_constructor_signature_lists_every_field():
+    for env, cfg in ((HighwayOffRampEnv, OffRampConfig), (HighwayMergeEnv, MergeConfig)):
+        params = inspect.signature(env).parameters
+        assert list(params)[1:] == cfg.field_names()
+        assert params["config"].kind is inspect.Parameter.POSITIONAL_ONLY
+        assert {k: p.default for k, p in params.items() if k != "config"} == {
+            f.name: f.default for f in dataclasses.fields(cfg)}
