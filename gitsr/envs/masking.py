@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from gitsr.envs.actions import LANE_CHANGE, N_LAT, N_LON, LAT_KEEP, LON_DECELERATE, compose
-from gitsr.envs.observation import VehicleState
+from gitsr.envs.actions import LAT_KEEP, LAT_LEFT, LAT_RIGHT, LON_DECELERATE, N_ACTIONS
+from gitsr.envs.observation import VehicleState, _compiled
 
 __all__ = ["MIN_GAP", "FOLLOWER_REACTION", "FOLLOWER_DECEL", "action_mask"]
 
@@ -56,38 +56,51 @@ def action_mask(state: VehicleState, n_cavs: int, can_change: np.ndarray, step_l
     Returns:
         ``(n_cavs, 9)`` int8, 1 where the action ``3 * lat + lon`` is allowed.
     """
-    mask = np.ones((n_cavs, N_LAT * N_LON), np.int8)
-    present = np.flatnonzero(state.present)
-    if present.size == 0:
-        return mask
-    xs, vs, lanes, lengths = state.x[present], state.v[present], state.lane[present], state.length[present]
-    dt = step_length
+    # one compiled pass (numba, as the observation): the rule on 4-element NumPy arrays cost about 100 us a step
+    return _mask_kernel(state.present, state.x, state.v, state.lane, state.length, n_cavs,
+                        np.ascontiguousarray(can_change, np.bool_), float(step_length), float(accel), float(decel),
+                        float(v_max), MIN_GAP, FOLLOWER_REACTION, FOLLOWER_DECEL)
+
+
+@_compiled
+def _mask_kernel(present, x, v, lane, length, n_cavs, can_change, dt, accel, decel, v_max, min_gap, reaction,
+                 follower_decel):
+    mask = np.ones((n_cavs, N_ACTIONS), np.int8)
+    n_veh = present.shape[0]
     dv = np.array([accel * dt, 0.0, -decel * dt])  # by lon: accelerate, maintain, decelerate
+    v_new = np.empty(3)
+    moved = np.empty(3)
+    ok = np.empty(3, np.bool_)
     for i in range(n_cavs):
-        if not state.present[i]:
+        if not present[i]:
             continue
-        x, v, lane, length = state.x[i], state.v[i], int(state.lane[i]), state.length[i]
-        v_new = np.clip(v + dv, 0.0, v_max)  # (3,) by lon
-        moved = (v + v_new) * 0.5 * dt  # the CAV's distance over the step, by lon
-        others = present != i
-        for lat in range(N_LAT):
-            row = mask[i, compose(lat, 0):compose(lat, 0) + N_LON]
+        for lon in range(3):
+            v_new[lon] = min(max(v[i] + dv[lon], 0.0), v_max)
+            moved[lon] = (v[i] + v_new[lon]) * 0.5 * dt  # the CAV's distance over the step
+        for lat in range(3):
             if not can_change[i, lat]:
-                row[:] = 0
+                for lon in range(3):
+                    mask[i, 3 * lat + lon] = 0
                 continue
-            in_lane = others & (lanes == lane + LANE_CHANGE[lat])
-            ahead = in_lane & (xs >= x)
-            behind = in_lane & (xs < x)
-            ok = np.ones(N_LON, bool)
-            if ahead.any():
-                # after the step: the leader's back minus our front
-                gap = (xs[ahead] - lengths[ahead] + vs[ahead] * dt)[:, None] - (x + moved)[None, :]
-                brake = np.maximum(v_new[None, :] ** 2 - vs[ahead, None] ** 2, 0.0) / (2.0 * decel)
-                ok &= np.all(gap >= MIN_GAP + v_new[None, :] * dt + brake, axis=0)
-            if lat != LAT_KEEP and behind.any():
-                gap = (x - length + moved)[None, :] - (xs[behind] + vs[behind] * dt)[:, None]
-                brake = np.maximum(vs[behind, None] ** 2 - v_new[None, :] ** 2, 0.0) / (2.0 * FOLLOWER_DECEL)
-                ok &= np.all(gap >= MIN_GAP + vs[behind, None] * FOLLOWER_REACTION + brake, axis=0)
-            row[:] = ok
-        mask[i, compose(LAT_KEEP, LON_DECELERATE)] = 1
+            target = lane[i] + (1 if lat == LAT_LEFT else (-1 if lat == LAT_RIGHT else 0))  # LANE_CHANGE
+            for lon in range(3):
+                ok[lon] = True
+            for j in range(n_veh):
+                if j == i or not present[j] or lane[j] != target:
+                    continue
+                if x[j] >= x[i]:  # a leader: after the step, its back minus our front
+                    for lon in range(3):
+                        gap = (x[j] - length[j] + v[j] * dt) - (x[i] + moved[lon])
+                        brake = max(v_new[lon] ** 2 - v[j] ** 2, 0.0) / (2.0 * decel)
+                        if not gap >= min_gap + v_new[lon] * dt + brake:
+                            ok[lon] = False
+                elif lat != LAT_KEEP:  # a follower in the target lane
+                    for lon in range(3):
+                        gap = (x[i] - length[i] + moved[lon]) - (x[j] + v[j] * dt)
+                        brake = max(v[j] ** 2 - v_new[lon] ** 2, 0.0) / (2.0 * follower_decel)
+                        if not gap >= min_gap + v[j] * reaction + brake:
+                            ok[lon] = False
+            for lon in range(3):
+                mask[i, 3 * lat + lon] = 1 if ok[lon] else 0
+        mask[i, 3 * LAT_KEEP + LON_DECELERATE] = 1  # always allowed
     return mask

@@ -4,12 +4,13 @@ with netconvert (cached on disk)."""
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Sequence
+from typing import Any, Callable, ClassVar, Mapping, Sequence
 
 from gitsr.envs.arguments import Number, check_numbers
 
@@ -29,12 +30,14 @@ def sumo_home() -> str:
     return sumo.SUMO_HOME
 
 
+@functools.cache  # asked every step
 def _state_vars() -> tuple[int, ...]:
     from traci import constants as tc  # the same codes as libsumo's
 
     return (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LANE_ID)
 
 
+@functools.cache
 def _event_vars() -> tuple[int, ...]:
     from traci import constants as tc
 
@@ -71,10 +74,10 @@ class _Session:
         """Add a departed vehicle to the bulk read."""
         self.api.vehicle.subscribe(vid, _state_vars())
 
-    def read(self) -> dict[str, tuple[tuple[float, float], float, str]]:
-        """The one bulk read of a step: vehicle id -> ``((x, y), speed, lane id)``."""
-        pos, speed, lane = _state_vars()
-        return {vid: (res[pos], res[speed], res[lane]) for vid, res in self.api.vehicle.getAllSubscriptionResults().items()}
+    def read(self) -> tuple[Mapping[str, Mapping[int, Any]], tuple[int, ...]]:
+        """The one bulk read of a step: vehicle id -> its subscription results (variable code -> value), and the
+        codes of position ``(x, y)``, speed and lane id in them (:data:`STATE_VARS`)."""
+        return self.api.vehicle.getAllSubscriptionResults(), _state_vars()
 
 
 class LibsumoSession(_Session):

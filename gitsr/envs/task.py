@@ -561,10 +561,12 @@ class SumoTask(gym.Env):
 
         if self._awaited:
             self._warn_delayed(sumo.simulation.getTime())
-        lane_ids, rows, watched = self._lane_id, self._rows, self._outcome_lanes
+        lane_ids, rows, watched, v_max = self._lane_id, self._rows, self._outcome_lanes, self.network.v_max
         slots, xs, ys, vs, lanes = [], [], [], [], []
-        for vid, (pos, speed, lane_id) in session.read().items():
+        results, (POS, SPEED, LANE) = session.read()
+        for vid, res in results.items():
             k = slot[vid]
+            lane_id = res[LANE]
             row = rows.get(lane_id)
             if k < C:
                 outcome = self._outcome(k, vid, lane_id) if row is None or lane_id in watched else None
@@ -577,19 +579,20 @@ class SumoTask(gym.Env):
             if row is None:
                 raise RuntimeError(f"{vid} is on lane {lane_id!r}, which is no lane of {type(self).__name__}'s road "
                                    "(nor a CAV's goal)")
+            pos, speed = res[POS], res[SPEED]
             slots.append(k)
             xs.append(pos[0])
             ys.append(pos[1])
-            vs.append(speed)
+            vs.append(speed if speed < v_max else v_max)  # the observation promises v <= v_max
             lanes.append(row)
             lane_ids[k] = lane_id
-        state = self._state
+        state, index = self._state, np.array(slots, np.intp)  # one index array for the six writes
         state.present[:] = False
-        state.present[slots] = True
-        state.x[slots] = xs
-        self._y[slots] = ys
-        state.v[slots] = np.minimum(vs, self.network.v_max)
-        state.lane[slots] = lanes
+        state.present[index] = True
+        state.x[index] = xs
+        self._y[index] = ys
+        state.v[index] = vs
+        state.lane[index] = lanes
 
     @property
     def sumo(self) -> Any:

@@ -119,3 +119,23 @@ def test_check_env_with_the_mask():
         check_env(env.unwrapped, skip_render_check=True)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_kernel_matches_the_numpy_statement_of_the_rule(seed):
+    """Dense random scenes, positions and speeds on coarse grids so that gaps meet the bounds exactly too."""
+    from gitsr.envs.observation import VehicleState
+    from tests.envs.reference import reference_action_mask
+
+    rng = np.random.default_rng(seed)
+    n_cavs, n = 4, 12
+    s = VehicleState.empty(n)
+    s.present[:] = rng.random(n) < 0.85
+    s.x[:] = rng.integers(0, 120, n) * 0.5
+    s.v[:] = rng.integers(0, 51, n) * 0.5
+    s.lane[:] = rng.integers(0, 3, n)
+    s.length[:] = 5.0
+    can_change = rng.random((n_cavs, 3)) < 0.8
+    can_change[:, 1] = True
+    args = (s, n_cavs, can_change, 0.5, 3.0, 3.0, 25.0)
+    np.testing.assert_array_equal(action_mask(*args), reference_action_mask(*args))
