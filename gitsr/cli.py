@@ -145,7 +145,9 @@ def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: 
     from lightning.pytorch.callbacks import Callback, ModelCheckpoint, ProgressBar
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
-    from gitsr.rl import MADQN, ReplayDataModule
+    import lightning as L
+
+    from gitsr.rl import ReplayDataModule
     from gitsr.rl.checkpoint import AtomicCheckpointIO, EpisodeCheckpoint, check_resume, load_checkpoint
     from gitsr.rl.progress import RunProgressBar
 
@@ -246,8 +248,9 @@ def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: 
                 raise
 
     return GitsrCLI(
-        MADQN,
+        L.LightningModule,  # any learner, named by its class_path (recipes/defaults.yaml: gitsr.rl.MADQN)
         ReplayDataModule,
+        subclass_mode_model=True,
         args=None if args is None else resolve_recipe_args(args),
         save_config_callback=SaveRunConfig,
         seed_everything_default=0,
@@ -373,7 +376,9 @@ def _fit(argv: list[str] | None) -> None:
     try:
         lightning_cli(argv)
     except (ValueError, FileNotFoundError, SumoError, EnvWorkerError) as exc:  # bad input; other errors keep their traceback
-        print(f"gitsr fit: error: {exc}", file=sys.stderr)
+        from gitsr.rl.learner import config_error
+
+        print(f"gitsr fit: error: {config_error(exc)}", file=sys.stderr)  # one line, the constructor's own where wrapped
         raise SystemExit(2) from None
 
 

@@ -41,7 +41,7 @@ class KeepPolicy:
 
 
 class GreedyPolicy:
-    """The greedy policy of a trained :class:`gitsr.rl.MADQN` (no exploration)."""
+    """The greedy policy of a trained learner (:class:`gitsr.rl.learner.Learner`: ``act`` at epsilon 0)."""
 
     def __init__(self, module) -> None:
         self.module = module.eval()

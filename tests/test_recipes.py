@@ -45,7 +45,8 @@ def test_paper_recipes_compose_to_table_ii(name):
     assert (dm.warmup_steps, dm.batch_size, dm.buffer_size) == (20000, 32, 1_000_000)
     assert (dm.epsilon_start, dm.epsilon_end, dm.epsilon_decay_steps) == (0.99, 0.001, 40000)
     assert model.gamma == 0.9 and model.double_dqn is False and model.target_sync_every == 500
-    assert cli.config["model"]["optimizer"]["init_args"]["lr"] == 1e-4
+    assert cli.config["model"]["class_path"] == "gitsr.rl.MADQN" and type(model).__name__ == "MADQN"
+    assert cli.config["model"]["init_args"]["optimizer"]["init_args"]["lr"] == 1e-4
     assert dm.env_id == "gitsr/HighwayOffRamp-v0" and dm.env_kwargs == {}
 
 
@@ -130,7 +131,8 @@ def test_print_config_of_paper_recipes_is_table_ii(name, capsys):
         main(["fit", "--config", name, "--print_config"])
     assert done.value.code in (0, None)
     config = yaml.safe_load(capsys.readouterr().out)
-    trainer, model, data = config["trainer"], config["model"], config["data"]
+    trainer, model, data = config["trainer"], config["model"]["init_args"], config["data"]
+    assert config["model"]["class_path"] == "gitsr.rl.MADQN"  # the learner, by class path
     assert trainer["max_epochs"] == 3000  # training episodes
     assert (data["warmup_steps"], data["batch_size"], data["buffer_size"]) == (20000, 32, 1_000_000)
     assert model["optimizer"]["class_path"] == "torch.optim.Adam" and model["optimizer"]["init_args"]["lr"] == 1e-4

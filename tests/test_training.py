@@ -113,6 +113,7 @@ def test_bad_config_is_named(tmp_path):
 @pytest.mark.parametrize("arg, message", [
     ("--data.batch_size=0", "batch_size must be at least 1, got 0"),
     ("--model.gamma=1.5", "gamma must be in [0, 1], got 1.5"),
+    ("--model.gamma=null", "gamma must be a number, got None"),  # the learner refuses it: one line too
     ("--data.env_kwargs.n_cavs=0", "n_cavs must be an integer >= 1, got 0"),
     ("--data.env_kwargs.hdv_depart_speed=-5", "hdv_depart_speed must be a finite number >= 0, got -5"),
     ("--data.env_kwargs.exits=[]", "exits must give at least one off-ramp position"),

@@ -349,7 +349,9 @@ def fit_parser() -> Any:
 
 
 def _one_line(exc: BaseException, limit: int = 500) -> str:
-    text = " ".join(str(exc).split())
+    from gitsr.rl.learner import config_error
+
+    text = config_error(exc)  # a learner's own error where jsonargparse wrapped it
     return text if len(text) <= limit else text[:limit] + " ..."
 
 
@@ -374,7 +376,10 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
         except ValueError as exc:
             raise ValueError(f"{what}: eval_env_kwargs: {_one_line(exc)}") from None
 
+    from gitsr.rl.learner import check_learner_config
+
     parser = fit_parser() if trials else None  # a few seconds: only when some trial is to run
+    learners_checked: set[str] = set()
     for trial in trials:
         assert parser is not None
         folder = _trial_folder(cfg, trial)
@@ -393,6 +398,12 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
                     raise ValueError(f"trial {trial.name}: override {key}={value!r}: {_one_line(key_exc)}") from None
             raise ValueError(f"trial {trial.name}: overrides: {_one_line(exc)}") from None
         env_check(config.data.env_id, dict(config.data.env_kwargs or {}), f"trial {trial.name}")
+        if trial.recipe not in learners_checked:  # its constructor's checks (a null, a range), once per recipe
+            try:
+                check_learner_config(config.model)
+            except ValueError as exc:
+                raise ValueError(f"trial {trial.name}: model: {exc}") from None
+            learners_checked.add(trial.recipe)
     if references and cfg.references:
         env_id, kwargs = _overrides_env(cfg)
         env_check(env_id or ENV_ID, kwargs, f"references {cfg.references}")

@@ -9,13 +9,15 @@ trainer:
     class_path: lightning.pytorch.loggers.WandbLogger
     init_args: {project: gitsr, save_dir: runs, offline: true, name: gitsr}
 model:
-  gamma: 0.9
-  double_dqn: false
-  target_sync_every: 500
-  huber_delta: 1.0
-  optimizer:
-    class_path: torch.optim.Adam
-    init_args: {lr: 1.0e-4, fused: true}  # fused Adam: 4x faster steps on CPU than the default
+  class_path: gitsr.rl.MADQN  # the learner; a recipe names another by its class_path
+  init_args:
+    gamma: 0.9
+    double_dqn: false
+    target_sync_every: 500
+    huber_delta: 1.0
+    optimizer:
+      class_path: torch.optim.Adam
+      init_args: {lr: 1.0e-4, fused: true}  # fused Adam: 4x faster steps on CPU than the default
 data:
   env_id: gitsr/HighwayOffRamp-v0
   env_kwargs: {}

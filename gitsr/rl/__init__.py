@@ -1,8 +1,14 @@
-"""Reinforcement learning: the MADQN LightningModule, its replay datamodule, and transfer between runs."""
+"""Reinforcement learning: learners (the MADQN LightningModule), their parts (loss, target updates), the
+replay datamodule, and transfer between runs."""
 
-from gitsr.rl.data import EpisodeStream, ReplayDataModule
+from gitsr.rl.data import EpisodeStream, PriorityFeedback, ReplayDataModule
+from gitsr.rl.learner import Learner
+from gitsr.rl.losses import DQNLoss, LossOutput
 from gitsr.rl.madqn import MADQN
 from gitsr.rl.replay import ReplayBuffer
+from gitsr.rl.targets import HardUpdate, SoftUpdate
 from gitsr.rl.transfer import InitFromCheckpoint
+from gitsr.rl.validation import Validation
 
-__all__ = ["EpisodeStream", "InitFromCheckpoint", "MADQN", "ReplayBuffer", "ReplayDataModule"]
+__all__ = ["DQNLoss", "EpisodeStream", "HardUpdate", "InitFromCheckpoint", "Learner", "LossOutput", "MADQN",
+           "PriorityFeedback", "ReplayBuffer", "ReplayDataModule", "SoftUpdate", "Validation"]

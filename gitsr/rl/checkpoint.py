@@ -106,22 +106,30 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | Callable | None
             reason = "it is empty" if path.stat().st_size == 0 else f"it is not a file torch.save wrote{detail}"
         raise NotACheckpointError(f"{path} is not a gitsr checkpoint: {reason[:300]}") from None
     hparams = data.get("hyper_parameters") if isinstance(data, dict) else None
-    if not isinstance(hparams, dict) or "q_network" not in hparams or "state_dict" not in data:
-        raise NotACheckpointError(f"{path} is not a gitsr checkpoint: it holds no MADQN model and hyper-parameters")
+    if not isinstance(hparams, dict) or "state_dict" not in data or not (
+            "_class_path" in hparams or "q_network" in hparams):  # a learner's, or one before learners were named
+        raise NotACheckpointError(f"{path} is not a gitsr checkpoint: it holds no learner and hyper-parameters")
     return data
 
 
 def load_module(path: str | os.PathLike, map_location: str = "cpu"):
-    """``(MADQN, datamodule hyper-parameters)`` of a checkpoint; see :func:`load_checkpoint`.
+    """``(learner, datamodule hyper-parameters)`` of a checkpoint; see :func:`load_checkpoint`.
 
-    The network is rebuilt from the checkpoint's configuration (its ``class_path`` entries are
-    imported and must be ``torch.nn.Module`` classes, as in a recipe), then its weights loaded.
+    The learner is rebuilt by the class the checkpoint recorded (``gitsr fit`` records its ``class_path``;
+    one that records none is a :data:`~gitsr.rl.learner.DEFAULT_LEARNER`'s), which must be a learner
+    (:func:`gitsr.rl.learner.learner_class`), from the checkpoint's configuration (its networks'
+    ``class_path`` entries are imported and must be ``torch.nn.Module`` classes, as in a recipe); then its
+    weights are loaded.
     """
-    from gitsr.rl.madqn import MADQN
+    from gitsr.rl.learner import DEFAULT_LEARNER, learner_class
 
     data = load_checkpoint(path, map_location)
     try:
-        module = MADQN.load_from_checkpoint(str(path), map_location=map_location, weights_only=True)
+        cls: Any = learner_class(data["hyper_parameters"].get("_class_path", DEFAULT_LEARNER))
+    except ValueError as exc:
+        raise NotACheckpointError(f"{path}: {exc}") from None
+    try:
+        module = cls.load_from_checkpoint(str(path), map_location=map_location, weights_only=True)
     except (RuntimeError, ValueError, TypeError, KeyError) as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise NotACheckpointError(f"{path}: its model could not be rebuilt: {reason[:300]}") from None

@@ -14,7 +14,7 @@ from gitsr.rl.nstep import NStepWindow
 from gitsr.rl.prioritized import PrioritizedReplayBuffer
 from gitsr.rl.replay import ReplayBuffer
 
-__all__ = ["ReplayDataModule", "EpisodeStream", "TRAIN_SEED_OFFSET"]
+__all__ = ["ReplayDataModule", "EpisodeStream", "PriorityFeedback", "TRAIN_SEED_OFFSET"]
 
 # training episodes are seeded from [2**30, 2**31): evaluation seeds below 2**30 never repeat one
 TRAIN_SEED_OFFSET = 2**30
@@ -23,6 +23,20 @@ TRAIN_SEED_OFFSET = 2**30
 def _widths(space: Any, keys: tuple[str, ...]) -> str:
     """``"agent_grid (4, 3, 51), ..."``: the shapes of the observation keys a network reads."""
     return ", ".join(f"{k} {tuple(space[k].shape)}" for k in keys)
+
+
+class PriorityFeedback(L.Callback):
+    """After each update, the prioritized buffer's new priorities from the loss output: the training step's
+    ``td_errors`` for the batch's ``indices``. A :class:`ReplayDataModule` with ``prioritized=True`` adds it to
+    its trainer; the learner only returns its TD errors."""
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx: int) -> None:
+        if "indices" not in batch:
+            return
+        if not isinstance(outputs, dict) or "td_errors" not in outputs:
+            raise RuntimeError(f"prioritized replay needs the TD errors of each update: {type(pl_module).__name__}."
+                               "training_step must return {'loss': ..., 'td_errors': (B,)}")
+        trainer.datamodule.update_priorities(batch["indices"], outputs["td_errors"])
 
 
 class EpisodeStream(IterableDataset):
@@ -208,7 +222,7 @@ class ReplayDataModule(L.LightningDataModule):
 
     @property
     def module(self) -> Any:
-        """The MADQN being trained (it acts for the env)."""
+        """The learner being trained (it acts for the env; :class:`gitsr.rl.learner.Learner`)."""
         if self.trainer is None:
             raise RuntimeError("the datamodule is not attached to a Trainer")
         return self.trainer.lightning_module
@@ -225,7 +239,7 @@ class ReplayDataModule(L.LightningDataModule):
         """Fail early, with the env's or the network's own message, if ``module`` cannot train on this env.
 
         Builds the env (its arguments are checked; SUMO is not started) and runs the network once
-        on an all-zero observation of the env's space (:meth:`MADQN.materialize`: eval mode, no
+        on an all-zero observation of the env's space (the learner's ``materialize``: eval mode, no
         gradients; lazy layers take the env's widths here).
         """
         import torch
@@ -249,6 +263,9 @@ class ReplayDataModule(L.LightningDataModule):
 
     def setup(self, stage: str) -> None:
         self.check_model(self.module)  # also when built in Python, not by gitsr fit
+        trainer: Any = self.trainer
+        if self.prioritized and not any(isinstance(c, PriorityFeedback) for c in trainer.callbacks):
+            trainer.callbacks.append(PriorityFeedback())  # the sampler's priorities from each loss output
         if self.num_envs > 1 and self.workers is None:
             from gitsr.rl.workers import EnvWorkers
 

@@ -8,11 +8,12 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-import torch.nn.functional as F
 from lightning.pytorch.cli import OptimizerCallable
 from torch import Tensor, nn
 
 from gitsr.rl.device import to_device
+from gitsr.rl.losses import DQNLoss, LossOutput
+from gitsr.rl.targets import HardUpdate, SoftUpdate, hard_copy
 
 __all__ = ["MADQN"]
 
@@ -32,14 +33,14 @@ def _has_lazy(module: nn.Module) -> bool:
 class MADQN(L.LightningModule):
     r"""MADQN (GITSR paper, "Decision-making with RL"): DQN with one network for all CAVs.
 
-    For a transition ``(s, a, r, s', terminated)`` and every CAV ``i`` present in ``s``:
-    ``y_i = r_i + gamma * (1 - terminated) * alive_i(s') * max_a Q_target(s', a)_i`` (double
-    DQN: the online network picks the action, the target network values it); a CAV gone
-    from ``s'`` (exited, collided) bootstraps nothing, and a truncated episode bootstraps
-    as usual. ``r_i`` is the shared reward ``r`` (the paper's), or CAV ``i``'s own with
-    ``ReplayDataModule(per_cav_reward=True)``. The loss is the Huber loss between
-    ``Q(s, a_i)_i`` and ``y_i``, averaged over the present CAVs. The target network is a copy of the online one, synced every
-    ``target_sync_every`` updates. Gradient clipping is the trainer's ``gradient_clip_val``.
+    The parts: the loss is :class:`gitsr.rl.losses.DQNLoss` (the TD target, double DQN, masks, n-step
+    discounts, importance weights; it also gives each transition's TD error), the target network a copy of
+    the online one updated by :class:`gitsr.rl.targets.HardUpdate` (every ``target_sync_every`` updates) or
+    :class:`~gitsr.rl.targets.SoftUpdate` (``tau``). ``r_i`` is the shared reward ``r`` (the paper's), or CAV
+    ``i``'s own with ``ReplayDataModule(per_cav_reward=True)``. Gradient clipping is the trainer's
+    ``gradient_clip_val``. Each training step returns ``{"loss", "td_errors"}``: a prioritized replay
+    buffer takes its new priorities from there (:class:`gitsr.rl.data.PriorityFeedback`); the module never
+    reaches into its datamodule for them.
 
     Experience comes from :class:`gitsr.rl.ReplayDataModule`, which calls :meth:`act`.
 
@@ -63,12 +64,14 @@ class MADQN(L.LightningModule):
                  double_dqn: bool = False, target_sync_every: int = 500, huber_delta: float = 1.0,
                  tau: float | None = None, action_masking: bool = False) -> None:
         super().__init__()
+        for name, value in (("gamma", gamma), ("huber_delta", huber_delta), ("tau", tau)):
+            if (value is None and name == "tau") or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+                continue
+            raise ValueError(f"{name} must be a number, got {value!r}")  # also from a recipe's null
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
-        if target_sync_every < 1:
-            raise ValueError(f"target_sync_every must be at least 1, got {target_sync_every}")
-        if tau is not None and not 0.0 < tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], got {tau}")
+        hard = HardUpdate(target_sync_every)  # checks it, also where tau is given
+        self.target_update: HardUpdate | SoftUpdate = SoftUpdate(tau) if tau is not None else hard
         # From a LightningCLI config the hyperparameters are that config (class paths and init args), which
         # load_from_checkpoint rebuilds the network from; built in Python the network and optimizer are
         # objects, not hyperparameters: load_from_checkpoint(path, q_network=...) then.
@@ -79,6 +82,7 @@ class MADQN(L.LightningModule):
         if not self._lazy:
             self.target_network.requires_grad_(False)
         self.optimizer_factory = optimizer
+        self.loss_fn = DQNLoss(gamma, double_dqn=double_dqn, huber_delta=huber_delta, action_masking=action_masking)
         self.gamma, self.double_dqn = gamma, double_dqn
         self.target_sync_every, self.huber_delta, self.tau = target_sync_every, huber_delta, tau
         self.action_masking = action_masking
@@ -93,6 +97,10 @@ class MADQN(L.LightningModule):
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:
         return self.q_network(obs)
+
+    def encoder_names(self) -> list[str]:
+        """Every branch's encoder: ``q_network.branches.<i>.encoder``."""
+        return [f"q_network.branches.{i}.encoder" for i in range(len(self.q_network.branches))]
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator) -> np.ndarray:
@@ -131,38 +139,18 @@ class MADQN(L.LightningModule):
             return batch
         return to_device(batch, device)  # one host-to-device copy, not one per tensor
 
-    def td_loss(self, batch: dict) -> Tensor:
-        obs, next_obs = batch["obs"], batch["next_obs"]
+    def loss(self, batch: dict) -> LossOutput:
+        """The TD loss of a sampled batch and its transitions' TD errors (:class:`gitsr.rl.losses.DQNLoss`)."""
         if self._lazy:
-            self.materialize(obs)
-        q = self.q_network(obs).gather(-1, batch["action"].unsqueeze(-1)).squeeze(-1)  # (B, C)
-        with torch.no_grad():
-            q_next = self.target_network(next_obs)
-            allowed = next_obs["action_mask"].bool() if self.action_masking else None
-            if self.double_dqn:
-                q_pick = self.q_network(next_obs)
-                if allowed is not None:
-                    q_pick = q_pick.masked_fill(~allowed, -torch.inf)
-                value = q_next.gather(-1, q_pick.argmax(-1, keepdim=True)).squeeze(-1)
-            else:
-                value = (q_next if allowed is None else q_next.masked_fill(~allowed, -torch.inf)).max(-1).values
-            alive = next_obs["agent_mask"].bool() & ~batch["terminated"].bool().unsqueeze(-1)
-            # n-step batches carry each transition's gamma^m; 1-step ones use gamma
-            discount = batch["discount"].to(q.dtype).unsqueeze(-1) if "discount" in batch else self.gamma
-            # where, not a product: a masked-out value (-inf) of a gone CAV must give 0, not nan
-            reward = batch["reward"].to(q.dtype)
-            reward = reward.unsqueeze(-1) if reward.dim() == 1 else reward  # shared, or one per CAV (B, C)
-            target = reward + discount * torch.where(alive, value, 0.0)
-        mask = obs["agent_mask"].to(q.dtype)
-        loss = F.huber_loss(q, target, reduction="none", delta=self.huber_delta)
-        if "weights" in batch:  # prioritized replay: importance-sampling weights per transition
-            loss = loss * batch["weights"].to(q.dtype).unsqueeze(-1)
-            with torch.no_grad():  # the new priorities: mean |TD error| over the transition's present CAVs
-                self.last_td_errors = ((q - target).abs() * mask).sum(-1) / mask.sum(-1).clamp(min=1.0)
-        return (loss * mask).sum() / mask.sum().clamp(min=1.0)
+            self.materialize(batch["obs"])
+        return self.loss_fn(self.q_network, self.target_network, batch)
 
-    def training_step(self, batch: dict, batch_idx: int) -> Tensor:
-        loss = self.td_loss(batch)
+    def td_loss(self, batch: dict) -> Tensor:
+        """The TD loss of a sampled batch alone."""
+        return self.loss(batch).loss
+
+    def training_step(self, batch: dict, batch_idx: int) -> dict[str, Tensor]:
+        loss, td_errors = self.loss(batch)
         # self.log costs about 1 ms, an eighth of an update: call it only on the steps the trainer writes
         # (Lightning writes when (global_step + 1) % log_every_n_steps == 0), with the mean loss since the last
         self._loss_sum = self._loss_sum + loss.detach()
@@ -172,24 +160,14 @@ class MADQN(L.LightningModule):
             self.log("train/loss", self._loss_sum / self._loss_count, on_step=True, on_epoch=False, prog_bar=True,
                      batch_size=batch["reward"].shape[0])
             self._loss_sum, self._loss_count = 0.0, 0
-        return loss
+        return {"loss": loss, "td_errors": td_errors}
 
     def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
-        if "indices" in batch:
-            self.trainer.datamodule.update_priorities(batch["indices"], self.last_td_errors)  # type: ignore[attr-defined]
-        if self.tau is not None:
-            self.soft_update(self.tau)
-        elif self.global_step % self.target_sync_every == 0:
-            self.sync_target()
+        self.target_update(self.q_network, self.target_network, self.global_step)
 
-    @torch.no_grad()
     def soft_update(self, tau: float) -> None:
-        """``target <- tau * online + (1 - tau) * target``, parameter by parameter (buffers copied)."""
-        online = dict(self.q_network.named_parameters())
-        for name, p in self.target_network.named_parameters():
-            p.lerp_(online[name], tau)
-        for (_, b_t), (_, b_o) in zip(self.target_network.named_buffers(), self.q_network.named_buffers()):
-            b_t.copy_(b_o)
+        """``target <- tau * online + (1 - tau) * target`` now (:class:`gitsr.rl.targets.SoftUpdate`)."""
+        SoftUpdate(tau)(self.q_network, self.target_network, self.global_step)
 
     @torch.no_grad()
     def materialize(self, obs: dict[str, Tensor]) -> None:
@@ -209,7 +187,8 @@ class MADQN(L.LightningModule):
             self.train(training)
 
     def sync_target(self) -> None:
-        self.target_network.load_state_dict(self.q_network.state_dict())
+        """``target <- online`` now."""
+        hard_copy(self.q_network, self.target_network)
 
     def on_train_epoch_end(self) -> None:
         """One epoch is one training episode: log its metrics."""

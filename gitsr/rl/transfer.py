@@ -45,9 +45,9 @@ class InitFromCheckpoint(L.Callback):
 
     Args:
         checkpoint: a ``gitsr fit`` checkpoint (read with ``weights_only=True``).
-        modules: names of submodules of the ``MADQN`` module, e.g.
-            ``q_network.branches.0.encoder``; ``"encoders"`` (default) stands for every branch's
-            encoder.
+        modules: names of submodules of the learner, e.g. ``q_network.branches.0.encoder``;
+            ``"encoders"`` (default) stands for every encoder the learner names (``encoder_names()``:
+            MADQN's are every branch's).
         freeze: keep the copied weights fixed (no gradients, no optimizer updates) (default ``False``);
             tensors kept fresh (``strict=False``) keep training.
         strict: refuse a tensor whose shape differs between the checkpoint and the model
@@ -80,7 +80,7 @@ class InitFromCheckpoint(L.Callback):
         names = []
         for name in self.modules:
             if name == ENCODERS:
-                names += [f"q_network.branches.{i}.encoder" for i in range(len(pl_module.q_network.branches))]
+                names += pl_module.encoder_names()  # the learner's (gitsr.rl.learner.Learner)
             else:
                 names.append(name)
         submodules = dict(pl_module.named_modules())

@@ -159,9 +159,10 @@ def test_a_name_that_is_not_one_plain_folder_is_refused(name, tmp_path):
 
 @pytest.mark.parametrize("changes, named", [
     ({"overrides": {"model.tau": "fast"}}, "trial madqn-seed0: override model.tau='fast': "),
-    ({"overrides": {"model.gamma": None}}, "trial madqn-seed0: override model.gamma=None: "),  # not optional
+    # not optional: refused by the learner's constructor, built once before Ray starts
+    ({"overrides": {"model.gamma": None}}, "trial madqn-seed0: model: gamma must be a number, got None"),
     ({"overrides": {"trainer.max_epochs": 1, "model.nope": 1}},
-     "trial madqn-seed0: override model.nope=1: unrecognized arguments"),
+     "trial madqn-seed0: override model.nope=1: gitsr.rl.MADQN: Option 'nope' is not accepted"),
     ({"overrides": {"data.env_kwargs.n_hdv": 2}}, "trial madqn-seed0: data.env_id / data.env_kwargs: "
                                                   f"{OFFRAMP} (HighwayOffRampEnv) takes no argument 'n_hdv'"),
     ({"eval_env_kwargs": {"w_sucess": 0.0}}, "trial madqn-seed0: eval_env_kwargs: "
@@ -183,7 +184,7 @@ def test_a_null_override_that_the_trial_takes_passes_the_check(tmp_path):
 
     config = grid.fit_parser().parse_args(resolve_recipe_args(["--config", "madqn",
                                                                *grid._override_args(cfg.overrides)]))
-    assert config.model.tau is None
+    assert config.model.class_path == "gitsr.rl.MADQN" and config.model.init_args.tau is None
 
 
 # --- 8. one-line errors ----------------------------------------------------------------------------------

@@ -107,7 +107,7 @@ def test_what_is_not_a_checkpoint_is_named_in_one_line(tmp_path, kind):
     assert "\n" not in str(err.value)
     assert not marker.exists()  # the crafted pickle ran nothing
     assert {"text": "it is not a file torch.save wrote", "empty": "it is empty",
-            "list": "it holds no MADQN model", "zip-without-model": "it holds no MADQN model",
+            "list": "it holds no learner", "zip-without-model": "it holds no learner",
             "exploit": "it holds objects other than tensors and plain values"}[kind] in str(err.value)
 
 

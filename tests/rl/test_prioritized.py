@@ -66,7 +66,8 @@ def test_the_loss_weights_transitions_and_reports_their_td_errors():
     plain = m.td_loss(b)
     b["weights"] = torch.ones(3)
     torch.testing.assert_close(m.td_loss(b), plain)  # weights of 1: the plain loss
-    assert m.last_td_errors.shape == (3,) and (m.last_td_errors > 0).all()
+    td_errors = m.loss(b).td_errors
+    assert td_errors.shape == (3,) and (td_errors > 0).all() and not td_errors.requires_grad
     b["weights"] = torch.tensor([1.0, 0.0, 0.0])
     only_first = dict(b, obs={k: v[:1] for k, v in b["obs"].items()}, next_obs={k: v[:1] for k, v in b["next_obs"].items()},
                       action=b["action"][:1], reward=b["reward"][:1], terminated=b["terminated"][:1])

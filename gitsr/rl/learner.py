@@ -1,0 +1,99 @@
+"""What every learner offers the rest of the library: evaluation, rendering, transfer, experiments and the
+replay datamodule use a learner through this and nothing else, so that ``model: class_path:`` in a recipe
+can name any of them (the shipped one: :class:`gitsr.rl.MADQN`)."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Learner", "learner_class", "check_learner_config", "config_error", "DEFAULT_LEARNER"]
+
+#: the learner of checkpoints that name none (written before learners were chosen by class path)
+DEFAULT_LEARNER = "gitsr.rl.MADQN"
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """A LightningModule that acts for the env and trains on what :class:`gitsr.rl.ReplayDataModule` gives it.
+
+    - ``obs_keys``: the observation keys it reads (the replay stores those).
+    - ``act(obs, epsilon, rng)``: actions ``(n_cavs,)`` for one unbatched observation; ``epsilon=0`` is the
+      learner's greedy policy (evaluation), more explores.
+    - ``act_batch(obs, epsilon, rng)``: the same for ``N`` stacked observations, ``(N, n_cavs)``.
+    - ``materialize(obs)``: run once on a batched observation so that lazy layers take the env's widths.
+    - ``encoder_names()``: its encoders' submodule names (what :class:`gitsr.rl.InitFromCheckpoint` copies
+      for ``modules: [encoders]``).
+    - ``training_step`` returns ``{"loss", "td_errors"}`` where its replay is prioritized.
+    """
+
+    @property
+    def obs_keys(self) -> tuple[str, ...]: ...
+
+    def act(self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator) -> np.ndarray: ...
+
+    def act_batch(self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator) -> np.ndarray: ...
+
+    def materialize(self, obs: dict[str, Any]) -> None: ...
+
+    def encoder_names(self) -> list[str]: ...
+
+
+def learner_class(class_path: str) -> type:
+    """The learner class named by ``class_path`` (``module.Class``): imported, and refused in one line
+    (``ValueError``) unless it is a LightningModule with every method of :class:`Learner`."""
+    import lightning as L
+
+    module_name, _, name = str(class_path).rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module_name), name) if module_name else None
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"no learner {class_path!r}: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, L.LightningModule)):
+        raise ValueError(f"{class_path!r} is not a learner: not a LightningModule class")
+    missing = [m for m in ("obs_keys", "act", "act_batch", "materialize", "encoder_names") if not hasattr(cls, m)]
+    if missing:
+        raise ValueError(f"{class_path!r} is not a learner: it lacks {missing} (see gitsr.rl.learner.Learner)")
+    return cls
+
+
+_WRAPPERS = ("Does not validate against any of the Union subtypes", "Problem with given class_path")
+
+
+def config_error(exc: BaseException) -> str:
+    """One line for an error of building a learner (or anything else) from a configuration: where jsonargparse
+    wrapped the constructor's own ``ValueError`` ("Does not validate against any of the Union subtypes ..."),
+    that error; where it refused a key, its reason (``gitsr.rl.MADQN: Option 'nope' is not accepted``)."""
+    chain: list[BaseException] = []
+    seen: BaseException | None = exc
+    while seen is not None and len(chain) < 20:
+        chain.append(seen)
+        seen = seen.__cause__ or seen.__context__
+    for inner in reversed(chain):  # the deepest error of a constructor
+        text = str(inner).strip()
+        if isinstance(inner, ValueError) and text and not text.startswith(_WRAPPERS):
+            return " ".join(text.split())
+    lines = [line.strip() for line in str(exc).splitlines()]
+    for k, line in enumerate(lines):
+        if line.startswith("- Problem with given class_path") and k + 1 < len(lines):
+            where = line.split("'")[1] if "'" in line else "the class"
+            return f"{where}: {lines[k + 1]}"
+    return " ".join(str(exc).split())
+
+
+def check_learner_config(model: Any) -> None:
+    """Build the learner of a parsed ``gitsr fit`` configuration's ``model`` (its ``class_path`` and
+    ``init_args``) once, so that what only its constructor refuses (a ``null`` where a number is needed, a
+    value out of range) is a one-line ``ValueError`` (:func:`config_error`) before any run starts."""
+    from jsonargparse import ArgumentParser
+    import lightning as L
+
+    parser = ArgumentParser(exit_on_error=False)
+    parser.add_subclass_arguments(L.LightningModule, "model")
+    try:
+        config = parser.parse_object({"model": model.as_dict() if hasattr(model, "as_dict") else dict(model)})
+        parser.instantiate_classes(config)
+    except Exception as exc:  # jsonargparse's errors, the constructor's own
+        raise ValueError(config_error(exc)) from None

@@ -1,0 +1,78 @@
+"""Losses of the learners: each takes the networks and a sampled batch and returns the loss to minimise and
+what the rest of the loop needs from it (a replay sampler's new priorities), and nothing else: the networks,
+the target updates and the buffer belong to others (the learner, :mod:`gitsr.rl.targets`, the buffer)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = ["LossOutput", "DQNLoss"]
+
+
+class LossOutput(NamedTuple):
+    """``loss``: the scalar to minimise; ``td_errors``: ``(B,)`` each transition's mean ``|TD error|`` over
+    its present CAVs (no gradient), what a prioritized sampler takes as new priorities."""
+
+    loss: Tensor
+    td_errors: Tensor
+
+
+class DQNLoss:
+    r"""The multi-agent TD loss of MADQN (GITSR paper, "Decision-making with RL").
+
+    For a transition ``(s, a, r, s', terminated)`` and every CAV ``i`` present in ``s``:
+    ``y_i = r_i + gamma * (1 - terminated) * alive_i(s') * max_a Q_target(s', a)_i``; with ``double_dqn``
+    the online network picks the action and the target network values it; with ``action_masking`` the max
+    (and the pick) is over the allowed actions of ``s'`` only. A CAV gone from ``s'`` bootstraps nothing;
+    a truncated episode bootstraps as usual. ``r`` is shared ``(B,)`` or per CAV ``(B, C)``; an n-step batch
+    carries each transition's ``gamma^m`` as ``discount``, used in place of ``gamma``. The loss is the Huber
+    loss between ``Q(s, a_i)_i`` and ``y_i``, weighted by the batch's importance ``weights`` (prioritized
+    replay) where it has them, averaged over the present CAVs.
+
+    Args:
+        gamma: discount of 1-step batches.
+        double_dqn: double DQN targets (default ``False``).
+        huber_delta: (default ``1.0``).
+        action_masking: the max over the allowed actions (``next_obs["action_mask"]``) only (default ``False``).
+
+    Shapes:
+        - **batch:** ``obs``, ``next_obs`` (dicts of ``(B, ...)``), ``action`` ``(B, C)``, ``reward`` ``(B,)`` or
+          ``(B, C)``, ``terminated`` ``(B,)``, optionally ``discount`` ``(B,)`` and ``weights`` ``(B,)``.
+        - **output:** :class:`LossOutput`: a scalar and ``(B,)``.
+    """
+
+    def __init__(self, gamma: float, double_dqn: bool = False, huber_delta: float = 1.0,
+                 action_masking: bool = False) -> None:
+        self.gamma, self.double_dqn, self.huber_delta, self.action_masking = gamma, double_dqn, huber_delta, action_masking
+
+    def __call__(self, q_network: nn.Module, target_network: nn.Module, batch: dict) -> LossOutput:
+        obs, next_obs = batch["obs"], batch["next_obs"]
+        q = q_network(obs).gather(-1, batch["action"].unsqueeze(-1)).squeeze(-1)  # (B, C)
+        with torch.no_grad():
+            q_next = target_network(next_obs)
+            allowed = next_obs["action_mask"].bool() if self.action_masking else None
+            if self.double_dqn:
+                q_pick = q_network(next_obs)
+                if allowed is not None:
+                    q_pick = q_pick.masked_fill(~allowed, -torch.inf)
+                value = q_next.gather(-1, q_pick.argmax(-1, keepdim=True)).squeeze(-1)
+            else:
+                value = (q_next if allowed is None else q_next.masked_fill(~allowed, -torch.inf)).max(-1).values
+            alive = next_obs["agent_mask"].bool() & ~batch["terminated"].bool().unsqueeze(-1)
+            # n-step batches carry each transition's gamma^m; 1-step ones use gamma
+            discount = batch["discount"].to(q.dtype).unsqueeze(-1) if "discount" in batch else self.gamma
+            # where, not a product: a masked-out value (-inf) of a gone CAV must give 0, not nan
+            reward = batch["reward"].to(q.dtype)
+            reward = reward.unsqueeze(-1) if reward.dim() == 1 else reward  # shared, or one per CAV (B, C)
+            target = reward + discount * torch.where(alive, value, 0.0)
+        mask = obs["agent_mask"].to(q.dtype)
+        loss = F.huber_loss(q, target, reduction="none", delta=self.huber_delta)
+        if "weights" in batch:  # prioritized replay: importance-sampling weights per transition
+            loss = loss * batch["weights"].to(q.dtype).unsqueeze(-1)
+        with torch.no_grad():
+            td_errors = ((q - target).abs() * mask).sum(-1) / mask.sum(-1).clamp(min=1.0)
+        return LossOutput((loss * mask).sum() / mask.sum().clamp(min=1.0), td_errors)

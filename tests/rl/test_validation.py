@@ -1,0 +1,37 @@
+"""Evaluation during training: val/* every K episodes on the validation seeds, best.ckpt by the chosen metric."""
+
+import json
+
+import pytest
+
+from gitsr.rl import Validation
+from gitsr.rl.checkpoint import load_module
+from tests.test_training import column, fit, gitsr, metrics
+
+
+def test_a_fit_validates_every_k_episodes_and_keeps_the_best(tmp_path):
+    run = fit(tmp_path, "--trainer.callbacks+=gitsr.rl.Validation", "--trainer.callbacks.every_n_episodes=2",
+              "--trainer.callbacks.episodes=2", "--trainer.callbacks.monitor=return", episodes=3)
+    rows = metrics(run)
+    values = column(rows, "val/return")
+    assert len(values) == 2  # after episode 2 and after the last (3)
+    for name in ("val/success_rate", "val/collisions", "val/mean_speed"):
+        assert len(column(rows, name)) == 2
+    best = run / "checkpoints" / "best.ckpt"
+    assert best.is_file() and (run / "checkpoints" / "last.ckpt").is_file()
+    learner, _ = load_module(best)
+    # the validation figures are the greedy policy's on seeds 5000, 5001: evaluate gives the same
+    out = gitsr("evaluate", "--checkpoint", str(best), "--episodes", "2", "--seed", "5000", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout)["metrics"]["return"]["mean"] == pytest.approx(max(values))
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"every_n_episodes": 0}, "every_n_episodes >= 1"),
+    ({"seed": 2**30 - 1, "episodes": 2}, r"must lie in \[0, 2\*\*30\)"),
+    ({"monitor": "speed"}, "monitor must be one of"),
+    ({"mode": "best"}, "mode must be 'max' or 'min'"),
+])
+def test_bad_arguments_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        Validation(**kwargs)
