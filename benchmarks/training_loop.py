@@ -1,10 +1,11 @@
 """The training loop against the sum of its parts, idle and with one busy process beside it.
 
-In one process, one after the other, for the GITSR recipe (``recipes/gitsr.yaml``):
+In one process, one after the other, for each recipe of ``--recipes`` (default the GITSR recipe,
+``recipes/gitsr.yaml``; e.g. ``--recipes gitsr qmix`` for a row per learner):
 
-(a) ``update``: one DQN update alone (TD loss, backward, clipping, fused Adam) on batches
+(a) ``update``: one update alone (the learner's TD loss, backward, clipping, fused Adam) on batches
     already sampled, no Lightning, no env;
-(b) ``act``: one greedy batch-1 forward alone (``MADQN.act`` at the loop's epsilon) on
+(b) ``act``: one greedy batch-1 forward alone (the learner's ``act`` at the loop's epsilon) on
     recorded observations;
 (c) ``env_step``: one env step alone (random actions; resets counted per step);
 (d) ``loop``: ``gitsr fit`` itself, in this process, for ``--episodes`` training episodes after
@@ -17,7 +18,7 @@ the machine; ``--threads`` lists the torch thread settings to compare (``0``: wh
 chooses by default). The paper-scale projection is 3000 episodes of the measured mean length
 plus the 20000 warm-up steps at the env's own rate.
 
-    python benchmarks/training_loop.py [--episodes 30] [--threads 0 2]
+    python benchmarks/training_loop.py [--episodes 30] [--threads 0 2] [--recipes gitsr qmix]
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ import numpy as np
 import torch
 from gitsr.testing import time_updates
 
-RECIPE = Path(__file__).parents[1] / "recipes" / "gitsr.yaml"
+RECIPES = Path(__file__).parents[1] / "recipes"
 
 
 @contextlib.contextmanager
@@ -55,8 +56,8 @@ def busy_process(on: bool):
         proc.wait()
 
 
-def cli_args(tmp: str, episodes: int, epsilon: float, threads: int) -> list[str]:
-    args = ["--config", str(RECIPE), "--trainer.logger=false", f"--trainer.default_root_dir={tmp}",
+def cli_args(tmp: str, episodes: int, epsilon: float, threads: int, recipe: str = "gitsr") -> list[str]:
+    args = ["--config", str(RECIPES / f"{recipe}.yaml"), "--trainer.logger=false", f"--trainer.default_root_dir={tmp}",
             "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false",
             f"--trainer.max_epochs={episodes}", "--data.warmup_steps=500", "--data.buffer_size=100000",
             f"--data.epsilon_start={epsilon}", f"--data.epsilon_end={epsilon}"]
@@ -128,17 +129,18 @@ def loop(cli) -> dict:
             "episodes": dm.episodes, "mean_episode_steps": dm.env_steps / max(dm.episodes, 1)}
 
 
-def measure(threads: int, loaded: bool, episodes: int, epsilon: float) -> dict:
+def measure(threads: int, loaded: bool, episodes: int, epsilon: float, recipe: str = "gitsr") -> dict:
     from gitsr.cli import lightning_cli
 
     with tempfile.TemporaryDirectory() as tmp, busy_process(loaded):
-        cli = lightning_cli(cli_args(tmp, episodes, epsilon, threads), run=False)
+        cli = lightning_cli(cli_args(tmp, episodes, epsilon, threads, recipe), run=False)
         p = parts(cli, epsilon)
         d = loop(cli)
     sum_of_parts = (d["env_steps"] * p["env_step_ms"] + d["acts"] * p["act_ms"] + d["updates"] * p["update_ms"]) / 1e3
     rate = d["env_steps"] / d["seconds"]
     warmup_s = 20000 * p["env_step_ms"] / 1e3
-    return {"torch_threads": torch.get_num_threads(), "load": "one busy process" if loaded else "idle", **p,
+    return {"recipe": recipe, "learner": type(cli.model).__name__, "torch_threads": torch.get_num_threads(),
+            "load": "one busy process" if loaded else "idle", **p,
             "loop": d, "loop_env_steps_per_s": rate, "sum_of_parts_s": sum_of_parts,
             "loop_over_parts": d["seconds"] / sum_of_parts,
             "paper_scale_minutes": (3000 * d["mean_episode_steps"] / rate + warmup_s) / 60}
@@ -150,22 +152,25 @@ def main() -> None:
     parser.add_argument("--epsilon", type=float, default=0.02)
     parser.add_argument("--threads", type=int, nargs="+", default=[0, 2],
                         help="torch threads to compare; 0 = gitsr fit's default choice")
+    parser.add_argument("--recipes", nargs="+", default=["gitsr"], help="a row per recipe (and so per learner)")
     args = parser.parse_args()
     rows = []
-    for threads in args.threads:
-        for loaded in (False, True):
-            # each setting in a fresh process: torch's thread pool cannot be resized once used
-            proc = subprocess.run([sys.executable, __file__, "--_one", str(threads), str(int(loaded)),
-                                   str(args.episodes), str(args.epsilon)], capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise SystemExit(proc.stderr[-3000:])
-            rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
-            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    settings = [(recipe, threads, loaded) for recipe in args.recipes for threads in args.threads
+                for loaded in (False, True)]
+    for recipe, threads, loaded in settings:
+        # each setting in a fresh process: torch's thread pool cannot be resized once used
+        proc = subprocess.run([sys.executable, __file__, "--_one", str(threads), str(int(loaded)),
+                               str(args.episodes), str(args.epsilon), recipe], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(proc.stderr[-3000:])
+        rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     print(json.dumps(rows, indent=2))
-    print("\n| torch threads | load | update (a) | act (b) | env step (c) | loop env steps/s | loop / (a+b+c) "
-          "| paper scale |\n|---|---|---|---|---|---|---|---|")
+    print("\n| recipe (learner) | torch threads | load | update (a) | act (b) | env step (c) | loop env steps/s "
+          "| loop / (a+b+c) | paper scale |\n|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['torch_threads']} | {r['load']} | {r['update_ms']:.2f} ms | {r['act_ms']:.2f} ms | "
+        print(f"| {r['recipe']} ({r['learner']}) | {r['torch_threads']} | {r['load']} | {r['update_ms']:.2f} ms | "
+              f"{r['act_ms']:.2f} ms | "
               f"{r['env_step_ms']:.2f} ms | {r['loop_env_steps_per_s']:.0f} | {r['loop_over_parts']:.2f} | "
               f"{r['paper_scale_minutes']:.0f} min |")
 
@@ -173,6 +178,6 @@ def main() -> None:
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--_one":
         threads, loaded, episodes, epsilon = int(sys.argv[2]), bool(int(sys.argv[3])), int(sys.argv[4]), float(sys.argv[5])
-        print(json.dumps(measure(threads, loaded, episodes, epsilon)))
+        print(json.dumps(measure(threads, loaded, episodes, epsilon, sys.argv[6])))
     else:
         main()

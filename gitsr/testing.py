@@ -56,16 +56,18 @@ def permute_cavs(obs: dict, perm: list[int]) -> dict:
 
 
 def time_updates(module, batches: list[dict], skip: int = 10) -> float:
-    """Median seconds of one bare DQN update of ``module`` (a MADQN): TD loss, backward,
-    gradient clipping at 10 and an optimizer step, without Lightning; the first ``skip`` are warm-up."""
+    """Median seconds of one bare update of ``module`` (a learner with ``td_loss``: MADQN, QMIX): TD loss,
+    backward, gradient clipping at 10 of its trained parameters and an optimizer step, without Lightning; the
+    first ``skip`` are warm-up."""
     opt = module.configure_optimizers()
+    trained = [p for p in module.parameters() if p.requires_grad]
     times = []
     for b in batches:
         t0 = time.perf_counter()
         loss = module.td_loss(b)
         opt.zero_grad()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(module.q_network.parameters(), 10.0)
+        torch.nn.utils.clip_grad_norm_(trained, 10.0)
         opt.step()
         times.append(time.perf_counter() - t0)
     return statistics.median(times[skip:])

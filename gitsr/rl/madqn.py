@@ -75,7 +75,7 @@ class MADQN(L.LightningModule):
         # From a LightningCLI config the hyperparameters are that config (class paths and init args), which
         # load_from_checkpoint rebuilds the network from; built in Python the network and optimizer are
         # objects, not hyperparameters: load_from_checkpoint(path, q_network=...) then.
-        self.save_hyperparameters(ignore=[] if _from_config() else ["q_network", "optimizer"])
+        self.save_hyperparameters(ignore=[] if _from_config() else ["q_network", "optimizer", "mixer"])
         self.q_network: Any = q_network  # a QNetwork: obs_keys, n_actions
         self.target_network = copy.deepcopy(q_network)
         self._lazy = _has_lazy(q_network)  # lazy layers (in_dim: null): widths set by materialize()

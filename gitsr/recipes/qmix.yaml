@@ -1,0 +1,33 @@
+# QMIX over the GITSR encoders: each CAV's Q from the GITSR network (agent-centric grid -> Scene Transformer,
+# motion features -> GCN, Q head per CAV), mixed into the team's Q by hypernetworks over the scene
+# (gitsr.models.QMixer: monotonic in every CAV's Q). The team reward; MADQN's other defaults.
+#   gitsr fit --config qmix
+trainer:
+  logger:
+    init_args: {name: qmix}
+model:
+  class_path: gitsr.rl.QMIX
+  init_args:
+    q_network:
+      class_path: gitsr.models.QNetwork
+      init_args:
+        head_hidden: [256]
+        n_actions: 9
+        branches:
+          - class_path: gitsr.models.GridBranch
+            init_args:
+              frame: agent
+              encoder:
+                class_path: gitsr.encoders.SceneTransformer
+                init_args: {embed_dim: 128, depth: 2, heads: 4, head_dim: 32, mlp_ratio: 2.0, dropout: 0.0}
+          - class_path: gitsr.models.GraphBranch
+            init_args:
+              encoder:
+                class_path: gitsr.encoders.GraphEncoder
+                init_args:
+                  hidden_dim: 128
+                  num_layers: 2
+                  conv: torch_geometric.nn.DenseGCNConv
+    mixer:
+      class_path: gitsr.models.QMixer
+      init_args: {embed_dim: 32, hidden_dim: 64}

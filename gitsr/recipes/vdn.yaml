@@ -1,0 +1,31 @@
+# VDN over the GITSR encoders: QMIX with the sum as its mixer (gitsr.models.VDNMixer): the team's Q is the
+# sum of the present CAVs' Q. The team reward; MADQN's other defaults.
+#   gitsr fit --config vdn
+trainer:
+  logger:
+    init_args: {name: vdn}
+model:
+  class_path: gitsr.rl.QMIX
+  init_args:
+    q_network:
+      class_path: gitsr.models.QNetwork
+      init_args:
+        head_hidden: [256]
+        n_actions: 9
+        branches:
+          - class_path: gitsr.models.GridBranch
+            init_args:
+              frame: agent
+              encoder:
+                class_path: gitsr.encoders.SceneTransformer
+                init_args: {embed_dim: 128, depth: 2, heads: 4, head_dim: 32, mlp_ratio: 2.0, dropout: 0.0}
+          - class_path: gitsr.models.GraphBranch
+            init_args:
+              encoder:
+                class_path: gitsr.encoders.GraphEncoder
+                init_args:
+                  hidden_dim: 128
+                  num_layers: 2
+                  conv: torch_geometric.nn.DenseGCNConv
+    mixer:
+      class_path: gitsr.models.VDNMixer
