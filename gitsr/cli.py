@@ -130,7 +130,8 @@ def fit_parser():
 
 
 def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: bool = False):
-    """LightningCLI over :class:`~gitsr.rl.MADQN` and :class:`~gitsr.rl.ReplayDataModule`.
+    """LightningCLI over any learner (``model: class_path:``, :class:`~gitsr.rl.learner.Learner`; the default
+    :class:`~gitsr.rl.MADQN`, ``recipes/defaults.yaml``) and :class:`~gitsr.rl.ReplayDataModule`.
 
     Trainer defaults: 3000 epochs (= training episodes), gradient clipping at 10 and ``last.ckpt``
     every 10 episodes and after the last (:class:`~gitsr.rl.checkpoint.EpisodeCheckpoint`). The recipes log to W&B

@@ -59,7 +59,7 @@ def main() -> None:
                 if lane[i] != 0:
                     off_lane0 += 1
                     masked += int(obs["action_mask"][i, right] == 0)
-                in_zone = lane[i] == 0 and 0.0 <= exit_x[i] - x[i] <= env.intention_length
+                in_zone = lane[i] == 0 and 0.0 <= exit_x[i] - x[i] <= env.config.intention_length
                 (zone_v if in_zone else other_v).append(float(v[i]))
             obs, _, terminated, truncated, info = env.step(act(obs))
             if terminated or truncated:

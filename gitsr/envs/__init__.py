@@ -66,6 +66,8 @@ def check_env_args(env_id: str, env_kwargs: Any) -> None:
                          f"not {type(env_kwargs).__name__} {env_kwargs!r}")
     known = cls.Config.field_names()  # type: ignore[attr-defined]  # the task's configuration (gitsr.envs.config)
     for key in env_kwargs:
+        if key == "config":  # a whole configuration (gitsr.envs.config), checked by the task itself
+            continue
         if key not in known:
             close = difflib.get_close_matches(str(key), known, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else f"; it takes {', '.join(known)}"

@@ -155,8 +155,10 @@ class TaskConfig:
                 raise ValueError(f"{f.name} must be one of {sorted(shown) if f.name != 'sumo_backend' else shown}"
                                  f"{' (or None)' if None in options else ''}, got {value!r}")
         sumo_args = self.sumo_args
-        if isinstance(sumo_args, str) or not isinstance(sumo_args, (list, tuple)):
+        if isinstance(sumo_args, str):
             raise ValueError(f"sumo_args must be a list of options, not one string: {sumo_args!r}")
+        if not isinstance(sumo_args, (list, tuple)):
+            raise ValueError(f"sumo_args must be a list of options, got {sumo_args!r}")
         object.__setattr__(self, "sumo_args", tuple(str(a) for a in sumo_args))
         owned = sorted({a.split("=", 1)[0] for a in self.sumo_args} & OWNED_SUMO_OPTIONS)
         if owned:
@@ -199,8 +201,8 @@ class TaskConfig:
 
     @classmethod
     def signature(cls) -> inspect.Signature:
-        """``(config=None, /, *, <every field with its default>)``: the env constructor's signature."""
-        params = [inspect.Parameter("config", inspect.Parameter.POSITIONAL_ONLY, default=None,
+        """``(config=None, *, <every field with its default>)``: the env constructor's signature."""
+        params = [inspect.Parameter("config", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None,
                                     annotation=f"{cls.__name__} | None")]
         params += [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=f.type)
                    for f in fields(cls)]

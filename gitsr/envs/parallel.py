@@ -187,7 +187,7 @@ class HighwayOffRampParallelEnv(CavParallelEnv):
 
     metadata = {**CavParallelEnv.metadata, "name": "gitsr_highway_offramp_v0"}
 
-    def __init__(self, config: OffRampConfig | None = None, /, **kwargs: Any) -> None:
+    def __init__(self, config: OffRampConfig | None = None, **kwargs: Any) -> None:
         super().__init__(HighwayOffRampEnv(config, **kwargs))
 
 

@@ -35,7 +35,7 @@ __all__ = ["SumoTask", "CavStatus", "CAV_SAFETY_MODES", "OWNED_SUMO_OPTIONS", "s
 class SumoTask(gym.Env):
     """The shared machinery of a multi-CAV task on SUMO; see the module docstring.
 
-    ``SumoTask(config=None, /, **fields)``: the task's configuration (its :attr:`Config`), or its fields as
+    ``SumoTask(config=None, **fields)``: the task's configuration (its :attr:`Config`), or its fields as
     keywords, or a configuration with some fields replaced; checked as a whole first
     (:meth:`gitsr.envs.config.TaskConfig.from_kwargs`: an unknown field is refused naming the known ones).
     ``env.config`` is the configuration; the constructor's signature lists every field with its default.
@@ -64,7 +64,7 @@ class SumoTask(gym.Env):
         super().__init_subclass__(**kwargs)
         cls.__signature__ = cls.Config.signature()  # type: ignore[attr-defined]
 
-    def __init__(self, config: TaskConfig | None = None, /, **fields: Any) -> None:
+    def __init__(self, config: TaskConfig | None = None, **fields: Any) -> None:
         super().__init__()
         self.config = self.Config.from_kwargs(fields, base=config)  # all checked before anything is built
         self._session: Any = None
@@ -306,7 +306,7 @@ class SumoTask(gym.Env):
         sumo = self.sumo
         for _ in range(int(np.ceil((self.config.depart_window + 60.0) / self.step_length))):
             sumo.simulationStep()
-            self._after_sumo_step()  # its events belong to the first step
+            self._after_sumo_step()
             if (self._status == DRIVING).any():
                 break
         else:
@@ -538,7 +538,9 @@ class SumoTask(gym.Env):
         tracker.begin()
         collisions, arrived, departed = session.events()
         # collisions first: with --collision.action remove a crashed vehicle is also "arrived"
+        crashed: set[str] = set()
         for col in collisions:
+            crashed.update((col.collider, col.victim))
             hit = [slot[v] for v in (col.collider, col.victim) if v in slot and slot[v] < C]
             if hit:
                 tracker.collide(hit)
@@ -550,6 +552,8 @@ class SumoTask(gym.Env):
                 tracker.finish(k, self._arrival_outcome(k))
         for vid in departed:
             self._awaited.pop(vid, None)
+            if vid in crashed:  # inserted and removed in one step: it never drove (its CAV stays collided)
+                continue
             session.subscribe(vid)
             k = slot[vid]
             if k < C:

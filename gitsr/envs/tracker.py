@@ -57,7 +57,8 @@ class CavTracker:
         self.begin()
 
     def begin(self) -> None:
-        """A new step: the events reported next are its own (the reset's belong to the first step)."""
+        """A new step: the events reported next are its own. (The reset's warm-up ends in the step the first CAV
+        departs, so no exit, merge or collision of a CAV happens before the first step.)"""
         self.collided = [0] * self.n_cavs
         self.exited: list[int] = []
         self.reached: list[int] = []

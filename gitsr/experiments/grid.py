@@ -351,7 +351,7 @@ def fit_parser() -> Any:
 def _one_line(exc: BaseException, limit: int = 500) -> str:
     from gitsr.rl.learner import config_error
 
-    text = config_error(exc)  # a learner's own error where jsonargparse wrapped it
+    text = " ".join(config_error(exc).split())  # a learner's own error where jsonargparse wrapped it
     return text if len(text) <= limit else text[:limit] + " ..."
 
 
@@ -359,9 +359,12 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
     """Refuse, in one line naming the trial and key, what would fail only once a trial runs: every trial's
     ``gitsr fit`` arguments (recipe, overrides) parsed by the parser of ``gitsr fit`` (null, a wrong type, an
     unknown key), and the env arguments of each evaluation (the trial's env updated by ``eval_env_kwargs``;
-    with ``references``, the env of :func:`evaluation_env`) checked against the env class's constructor.
+    with ``references``, the env of :func:`evaluation_env`) checked against the env class's constructor, and
+    each recipe's learner built once (:func:`gitsr.rl.learner.check_learner_config`: what only its constructor
+    refuses, such as a null gamma).
 
-    Nothing is instantiated: no env, model or trainer is made, no folder written.
+    No env or trainer is made, SUMO is not started and no folder is written; the learner is built in memory,
+    about 0.3 s a recipe.
     """
     from gitsr.cli import resolve_recipe_args
     from gitsr.envs import ENV_ID, check_env_args  # check_env_args: as gitsr fit and gitsr evaluate check them

@@ -6,6 +6,7 @@ trainer:
     init_args: {name: vdn}
 model:
   class_path: gitsr.rl.QMIX
+  prior_init_args: keep  # MADQN's shared settings of defaults.yaml (gamma, Adam 1e-4, ...) stay
   init_args:
     q_network:
       class_path: gitsr.models.QNetwork

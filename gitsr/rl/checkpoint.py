@@ -189,7 +189,8 @@ class EpisodeCheckpoint(ModelCheckpoint):
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         done = trainer.current_epoch + 1
-        if done % self.every_n_episodes == 0 or done >= (trainer.max_epochs or 0) or trainer.should_stop:
+        last = trainer.max_epochs is not None and trainer.max_epochs > 0 and done >= trainer.max_epochs  # -1: none
+        if done % self.every_n_episodes == 0 or last or trainer.should_stop:
             trainer.save_checkpoint(os.path.join(str(self.dirpath), f"{self.CHECKPOINT_NAME_LAST}{self.FILE_EXTENSION}"),
                                     weights_only=False)  # the full training state, for resuming
 

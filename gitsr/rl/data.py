@@ -246,6 +246,8 @@ class ReplayDataModule(L.LightningDataModule):
 
         env = self.make_env()
         space: Any = env.observation_space
+        if self.per_cav_reward and getattr(module, "team_reward_only", False):
+            raise ValueError(f"{type(module).__name__} learns from the team reward: set data.per_cav_reward: false")
         missing = [k for k in module.obs_keys if k not in space.spaces]
         if "action_mask" in missing and getattr(module, "action_masking", False):
             raise ValueError(f"model.action_masking needs the env's action masks, which {self.env_id} gives only "

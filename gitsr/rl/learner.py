@@ -63,24 +63,29 @@ _WRAPPERS = ("Does not validate against any of the Union subtypes", "Problem wit
 
 
 def config_error(exc: BaseException) -> str:
-    """One line for an error of building a learner (or anything else) from a configuration: where jsonargparse
-    wrapped the constructor's own ``ValueError`` ("Does not validate against any of the Union subtypes ..."),
-    that error; where it refused a key, its reason (``gitsr.rl.MADQN: Option 'nope' is not accepted``)."""
-    chain: list[BaseException] = []
-    seen: BaseException | None = exc
-    while seen is not None and len(chain) < 20:
-        chain.append(seen)
-        seen = seen.__cause__ or seen.__context__
-    for inner in reversed(chain):  # the deepest error of a constructor
-        text = str(inner).strip()
-        if isinstance(inner, ValueError) and text and not text.startswith(_WRAPPERS):
-            return " ".join(text.split())
-    lines = [line.strip() for line in str(exc).splitlines()]
+    """The message of an error of building from a configuration. Where jsonargparse wrapped a constructor's
+    own ``ValueError`` in its union message ("Does not validate against any of the Union subtypes ..."), that
+    error, in one line; where it refused a key of a class, its reason (``gitsr.rl.MADQN: Option 'nope' is not
+    accepted``); any other error's message as it is."""
+    text = str(exc).strip()
+    if not any(w in text for w in _WRAPPERS):
+        return str(exc)
+    first = text.splitlines()[0]
+    key = f"{first} " if first.startswith("Parser key") else ""  # 'Parser key "model":' names the key
+    inner: BaseException | None = exc.__cause__ or exc.__context__
+    while inner is not None:  # through jsonargparse's wrappers only, to the constructor's error
+        inner_text = str(inner).strip()
+        if isinstance(inner, ValueError) and inner_text and not any(w in inner_text for w in _WRAPPERS):
+            return key + " ".join(inner_text.split())
+        if not any(w in inner_text for w in _WRAPPERS):
+            break
+        inner = inner.__cause__ or inner.__context__
+    lines = [line.strip() for line in text.splitlines()]
     for k, line in enumerate(lines):
         if line.startswith("- Problem with given class_path") and k + 1 < len(lines):
             where = line.split("'")[1] if "'" in line else "the class"
-            return f"{where}: {lines[k + 1]}"
-    return " ".join(str(exc).split())
+            return f"{key}{where}: {lines[k + 1]}"
+    return " ".join(text.split())
 
 
 def check_learner_config(model: Any) -> None:

@@ -35,6 +35,9 @@ class QMIX(MADQN):
             :class:`gitsr.rl.MADQN`'s.
     """
 
+    #: one team value: ReplayDataModule(per_cav_reward=True) is refused before training
+    team_reward_only = True
+
     def __init__(self, q_network: nn.Module, mixer: nn.Module | None = None,
                  optimizer: OptimizerCallable = torch.optim.Adam, gamma: float = 0.9, double_dqn: bool = False,
                  target_sync_every: int = 500, huber_delta: float = 1.0, tau: float | None = None,

@@ -10,11 +10,13 @@ from typing import Any
 import lightning as L
 import numpy as np
 
-__all__ = ["Validation", "VALIDATION_SEED"]
+__all__ = ["Validation", "VALIDATION_SEED", "TEST_RANGES"]
 
 #: the first seed of the default validation range: 5000-5999 is never reported on (the reported test ranges are
 #: 0-49 and 7000-7099, docs/results.md); training episodes are seeded from [2**30, 2**31)
 VALIDATION_SEED = 5000
+#: the seed ranges results are reported on (inclusive): a validation there warns
+TEST_RANGES = ((0, 49), (7000, 7099))
 
 
 class Validation(L.Callback):
@@ -35,7 +37,7 @@ class Validation(L.Callback):
         every_n_episodes: training episodes between validations (default ``50``).
         episodes: validation episodes each time (default ``10``).
         seed: the first validation seed (default :data:`VALIDATION_SEED`, ``5000``); the range must stay
-            below ``2**30`` (training seeds).
+            below ``2**30`` (training seeds), and one overlapping :data:`TEST_RANGES` warns.
         monitor: the metric ``best.ckpt`` is kept by: ``success_rate`` (default), ``collisions``,
             ``mean_speed`` or ``return``.
         mode: ``"max"`` (default) or ``"min"``.
@@ -54,9 +56,19 @@ class Validation(L.Callback):
         if every_n_episodes < 1 or episodes < 1:
             raise ValueError(f"Validation needs every_n_episodes >= 1 and episodes >= 1, got {every_n_episodes}, "
                              f"{episodes}")
+        for name, value in (("every_n_episodes", every_n_episodes), ("episodes", episodes), ("seed", seed)):
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ValueError(f"Validation {name} must be an integer, got {value!r}")
         if not (0 <= seed and seed + episodes <= TRAIN_SEED_OFFSET):
             raise ValueError(f"Validation seeds {seed}..{seed + episodes - 1} must lie in [0, 2**30): training "
                              "episodes are seeded from [2**30, 2**31)")
+        overlap = [f"{a}-{b}" for a, b in TEST_RANGES if seed <= b and a <= seed + episodes - 1]
+        if overlap:
+            import warnings
+
+            warnings.warn(f"Validation seeds {seed}..{seed + episodes - 1} overlap the test range(s) {overlap} that "
+                          "docs/results.md reports on: a best.ckpt chosen there is not judged on held-out episodes",
+                          UserWarning, stacklevel=2)
         if monitor not in self.METRICS:
             raise ValueError(f"Validation monitor must be one of {list(self.METRICS)}, got {monitor!r}")
         if mode not in ("max", "min"):
@@ -71,7 +83,7 @@ class Validation(L.Callback):
 
     @property
     def state_key(self) -> str:
-        return self._generate_state_key(monitor=self.monitor, seed=self.seed, episodes=self.episodes)
+        return self._generate_state_key(monitor=self.monitor, mode=self.mode, seed=self.seed, episodes=self.episodes)
 
     def state_dict(self) -> dict[str, Any]:  # a resumed run keeps its best so far
         return {"best": self.best, "best_episode": self.best_episode}
@@ -80,10 +92,13 @@ class Validation(L.Callback):
         self.best, self.best_episode = float(state_dict["best"]), int(state_dict["best_episode"])
 
     def setup(self, trainer, pl_module, stage: str) -> None:
-        from gitsr.envs import check_env_args
+        from gitsr.envs import check_env_args, task_class
 
         dm = trainer.datamodule
-        check_env_args(dm.env_id, {**dm.env_kwargs, **self.env_kwargs})  # a wrong key: at once, not after K episodes
+        kwargs = {**dm.env_kwargs, **self.env_kwargs}
+        check_env_args(dm.env_id, kwargs)  # a wrong key or value: at once, not after K episodes
+        task: Any = task_class(dm.env_id)
+        task.Config.from_kwargs({k: v for k, v in kwargs.items() if k != "config"})
 
     def _make_env(self, trainer):
         if self._env is None:
@@ -108,7 +123,8 @@ class Validation(L.Callback):
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         done = trainer.current_epoch + 1
-        if not (done % self.every_n_episodes == 0 or done >= (trainer.max_epochs or 0) or trainer.should_stop):
+        last = trainer.max_epochs is not None and trainer.max_epochs > 0 and done >= trainer.max_epochs  # -1: none
+        if not (done % self.every_n_episodes == 0 or last or trainer.should_stop):
             return
         self.last = self.validate(trainer, pl_module)
         for name, value in self.last.items():

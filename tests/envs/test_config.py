@@ -79,6 +79,21 @@ def test_the_constructor_signature_lists_every_field():
     for env, cfg in ((HighwayOffRampEnv, OffRampConfig), (HighwayMergeEnv, MergeConfig)):
         params = inspect.signature(env).parameters
         assert list(params)[1:] == cfg.field_names()
-        assert params["config"].kind is inspect.Parameter.POSITIONAL_ONLY
+        assert params["config"].kind is inspect.Parameter.POSITIONAL_OR_KEYWORD
         assert {k: p.default for k, p in params.items() if k != "config"} == {
             f.name: f.default for f in dataclasses.fields(cfg)}
+
+
+def test_a_configuration_through_make_and_gymnasium(tmp_path):
+    import gymnasium as gym
+
+    import gitsr.envs
+
+    gitsr.envs.register_envs()
+    cfg = OffRampConfig(n_cavs=2, n_hdvs=1, network_cache=tmp_path)
+    for env in (gitsr.envs.make("gitsr/HighwayOffRamp-v0", config=cfg, n_hdvs=0),
+                gym.make("gitsr/HighwayOffRamp-v0", config=cfg, n_hdvs=0).unwrapped):
+        try:
+            assert env.config == dataclasses.replace(cfg, n_hdvs=0)
+        finally:
+            env.close()

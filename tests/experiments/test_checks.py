@@ -162,7 +162,7 @@ def test_a_name_that_is_not_one_plain_folder_is_refused(name, tmp_path):
     # not optional: refused by the learner's constructor, built once before Ray starts
     ({"overrides": {"model.gamma": None}}, "trial madqn-seed0: model: gamma must be a number, got None"),
     ({"overrides": {"trainer.max_epochs": 1, "model.nope": 1}},
-     "trial madqn-seed0: override model.nope=1: gitsr.rl.MADQN: Option 'nope' is not accepted"),
+     "trial madqn-seed0: override model.nope=1: Parser key \"model\": gitsr.rl.MADQN: Option 'nope' is not accepted"),
     ({"overrides": {"data.env_kwargs.n_hdv": 2}}, "trial madqn-seed0: data.env_id / data.env_kwargs: "
                                                   f"{OFFRAMP} (HighwayOffRampEnv) takes no argument 'n_hdv'"),
     ({"eval_env_kwargs": {"w_sucess": 0.0}}, "trial madqn-seed0: eval_env_kwargs: "

@@ -66,3 +66,17 @@ def test_a_checkpoint_naming_no_learner_is_refused(tmp_path):
     path = _checkpoint(tmp_path, module(), "torch.nn.Linear")
     with pytest.raises(NotACheckpointError, match=r"learner.ckpt: 'torch.nn.Linear' is not a learner"):
         load_module(path)
+
+
+def test_config_error_keeps_a_plain_message_and_unwraps_jsonargparse():
+    from gitsr.rl.learner import config_error
+
+    plain = ValueError('Parser key "data.num_envs":\n  Expected a <class \'int\'>. Got value: two')
+    assert config_error(plain) == str(plain)  # the key stays named
+    try:
+        try:
+            raise ValueError("gamma must be in [0, 1], got 2.0")
+        except ValueError as inner:
+            raise ValueError("Does not validate against any of the Union subtypes\nSubtypes: ...") from inner
+    except ValueError as wrapped:
+        assert config_error(wrapped) == "gamma must be in [0, 1], got 2.0"

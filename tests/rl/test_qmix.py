@@ -95,3 +95,12 @@ def test_the_recipes_train_on_both_tasks_and_their_checkpoints_evaluate(recipe, 
     out = gitsr("evaluate", "--checkpoint", str(ckpt), "--episodes", "1", cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout)["env_id"] == env_id
+
+
+def test_a_per_cav_reward_run_is_refused_before_it_starts(tmp_path):
+    from tests.test_fit_errors import TINY, gitsr
+
+    args = [a if a != "madqn" else "vdn" for a in TINY]
+    done = gitsr("fit", *args, "--data.per_cav_reward=true", "--trainer.logger=false", cwd=tmp_path)
+    assert done.returncode == 2 and "QMIX learns from the team reward: set data.per_cav_reward: false" in done.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -35,3 +35,8 @@ def test_a_fit_validates_every_k_episodes_and_keeps_the_best(tmp_path):
 def test_bad_arguments_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         Validation(**kwargs)
+
+
+def test_a_validation_on_a_test_range_warns():
+    with pytest.warns(UserWarning, match=r"overlap the test range\(s\) \['0-49'\]"):
+        Validation(seed=40, episodes=20)
