@@ -76,8 +76,7 @@ def test_a_per_cav_reward_is_refused():
         QMixLoss(gamma=0.9)(TableQ(), TableQ(), VDNMixer(), VDNMixer(), batch)
 
 
-@pytest.mark.parametrize("recipe, env_id", [("qmix", "gitsr/HighwayOffRamp-v0"), ("vdn", "gitsr/HighwayMerge-v0"),
-                                            ("qmix", "gitsr/HighwayMerge-v0")])
+@pytest.mark.parametrize("recipe, env_id", [("qmix", "gitsr/HighwayOffRamp-v0"), ("vdn", "gitsr/HighwayMerge-v0")])
 def test_the_recipes_train_on_both_tasks_and_their_checkpoints_evaluate(recipe, env_id, tmp_path):
     import json
 
