@@ -184,7 +184,9 @@ def _n_cavs(env) -> int:
     return int(shape[0])
 
 
-def _check_seeds(seed: int, episodes: int) -> None:
+def check_seeds(seed: int, episodes: int) -> None:
+    """Refuse evaluation seeds ``seed .. seed + episodes - 1`` outside ``[0, 2**30)`` (training episodes use
+    ``[2**30, 2**31)``) and fewer than one episode."""
     from gitsr.rl.data import TRAIN_SEED_OFFSET
 
     if episodes < 1:
@@ -203,7 +205,7 @@ def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes:
     """
     from gitsr.envs import make
 
-    _check_seeds(seed, episodes)
+    check_seeds(seed, episodes)
     name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
     env = make(env_id, **env_kwargs)
     try:
@@ -231,7 +233,7 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
     if Path(output).suffix.lower() not in VIDEO_FORMATS:
         raise ValueError(f"render writes {' or '.join(VIDEO_FORMATS)} videos: give an output path ending in one, "
                          f"not {output!r}")
-    _check_seeds(seed, 1)
+    check_seeds(seed, 1)
     if isinstance(env_kwargs, dict) and "render_mode" in env_kwargs:
         raise ValueError(f"render sets the env's render_mode itself ('rgb_array': the video's frames); leave it out "
                          f"of the env arguments (got render_mode={env_kwargs['render_mode']!r})")

@@ -51,7 +51,7 @@ class Validation(L.Callback):
     def __init__(self, every_n_episodes: int = 50, episodes: int = 10, seed: int = VALIDATION_SEED,
                  monitor: str = "success_rate", mode: str = "max", save_best: bool = True,
                  env_kwargs: dict[str, Any] | None = None, dirpath: str | None = None) -> None:
-        from gitsr.rl.data import TRAIN_SEED_OFFSET
+        from gitsr.evaluation import check_seeds
 
         if every_n_episodes < 1 or episodes < 1:
             raise ValueError(f"Validation needs every_n_episodes >= 1 and episodes >= 1, got {every_n_episodes}, "
@@ -59,9 +59,10 @@ class Validation(L.Callback):
         for name, value in (("every_n_episodes", every_n_episodes), ("episodes", episodes), ("seed", seed)):
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ValueError(f"Validation {name} must be an integer, got {value!r}")
-        if not (0 <= seed and seed + episodes <= TRAIN_SEED_OFFSET):
-            raise ValueError(f"Validation seeds {seed}..{seed + episodes - 1} must lie in [0, 2**30): training "
-                             "episodes are seeded from [2**30, 2**31)")
+        try:  # the evaluation's own rule: never a training episode's seed
+            check_seeds(seed, episodes)
+        except ValueError as exc:
+            raise ValueError(f"Validation seeds {seed}..{seed + episodes - 1}: {exc}") from None
         overlap = [f"{a}-{b}" for a, b in TEST_RANGES if seed <= b and a <= seed + episodes - 1]
         if overlap:
             import warnings
