@@ -56,7 +56,9 @@ class QMIX(MADQN):
         self._lazy = self._lazy or _has_lazy(mixer)
         if not self._lazy:
             self.target_mixer.requires_grad_(False)
-        self.mix_loss = QMixLoss(gamma, double_dqn=double_dqn, huber_delta=huber_delta, action_masking=action_masking)
+        # in place of MADQN's DQNLoss
+        self.loss_fn: Any = QMixLoss(gamma, double_dqn=double_dqn, huber_delta=huber_delta,
+                                     action_masking=action_masking)
 
     @property
     def obs_keys(self) -> tuple[str, ...]:
@@ -66,7 +68,7 @@ class QMIX(MADQN):
     def loss(self, batch: dict) -> LossOutput:
         if self._lazy:
             self.materialize(batch["obs"])
-        return self.mix_loss(self.q_network, self.target_network, self.mixer, self.target_mixer, batch)
+        return self.loss_fn(self.q_network, self.target_network, self.mixer, self.target_mixer, batch)
 
     def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
         self.target_update(self.q_network, self.target_network, self.global_step)
