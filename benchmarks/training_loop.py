@@ -1,12 +1,12 @@
 """The training loop against the sum of its parts, idle and with one busy process beside it.
 
 In one process, one after the other, for each recipe of ``--recipes`` (default the GITSR recipe,
-``recipes/gitsr.yaml``; e.g. ``--recipes gitsr qmix`` for a row per learner):
+``recipes/gitsr.yaml``; e.g. ``--recipes gitsr qmix mappo_quick`` for a row per learner):
 
-(a) ``update``: one update alone (the learner's TD loss, backward, clipping, fused Adam) on batches
-    already sampled, no Lightning, no env;
-(b) ``act``: one greedy batch-1 forward alone (the learner's ``act`` at the loop's epsilon) on
-    recorded observations;
+(a) ``update``: one update alone (the learner's loss, backward, clipping, fused Adam) on batches
+    already sampled (an on-policy learner's: minibatches of its recipe's size), no Lightning, no env;
+(b) ``act``: one batch-1 forward alone (the learner's ``act`` at the loop's epsilon; an on-policy
+    learner's ``sample_batch``, as its rollouts call it) on recorded observations;
 (c) ``env_step``: one env step alone (random actions; resets counted per step);
 (d) ``loop``: ``gitsr fit`` itself, in this process, for ``--episodes`` training episodes after
     a short warm-up, timed from the first training episode's start to the last one's end.
@@ -16,7 +16,7 @@ its parts). The loop runs at a fixed epsilon (``--epsilon``) so that every step 
 as (b) does. Each row is measured idle and then with one busy process (a spinning Python) on
 the machine; ``--threads`` lists the torch thread settings to compare (``0``: what ``gitsr fit``
 chooses by default). The paper-scale projection is 3000 episodes of the measured mean length
-plus the 20000 warm-up steps at the env's own rate.
+plus the 20000 warm-up steps at the env's own rate (none for an on-policy learner).
 
     python benchmarks/training_loop.py [--episodes 30] [--threads 0 2] [--recipes gitsr qmix]
 """
@@ -56,12 +56,40 @@ def busy_process(on: bool):
         proc.wait()
 
 
+def recipe_file(recipe: str) -> Path:
+    """A shipped recipe's file by name, or a path as given."""
+    return Path(recipe) if Path(recipe).is_file() else RECIPES / f"{recipe}.yaml"
+
+
+def on_policy(recipe: str) -> bool:
+    import yaml
+
+    data = yaml.safe_load(recipe_file(recipe).read_text()).get("data") or {}
+    return data.get("class_path") == "gitsr.rl.RolloutDataModule"
+
+
 def cli_args(tmp: str, episodes: int, epsilon: float, threads: int, recipe: str = "gitsr") -> list[str]:
-    args = ["--config", str(RECIPES / f"{recipe}.yaml"), "--trainer.logger=false", f"--trainer.default_root_dir={tmp}",
+    args = ["--config", str(recipe_file(recipe)), "--trainer.logger=false", f"--trainer.default_root_dir={tmp}",
             "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false",
-            f"--trainer.max_epochs={episodes}", "--data.warmup_steps=500", "--data.buffer_size=100000",
-            f"--data.epsilon_start={epsilon}", f"--data.epsilon_end={epsilon}"]
+            f"--trainer.max_epochs={episodes}"]
+    if not on_policy(recipe):  # an on-policy learner samples its own policy and has no warm-up: its recipe's data
+        args += ["--data.warmup_steps=500", "--data.buffer_size=100000", f"--data.epsilon_start={epsilon}",
+                 f"--data.epsilon_end={epsilon}"]
     return args + ([f"--torch_threads={threads}"] if threads else [])
+
+
+def _minibatches(module, observations: list[dict], size: int, n: int, rng) -> list[dict]:
+    """On-policy minibatches of ``size`` recorded observations, with the learner's own sampled actions,
+    log-probabilities and values (advantages and returns drawn at random: their values cost nothing)."""
+    out = []
+    for _ in range(n):
+        pick = rng.choice(len(observations), size, replace=False)
+        obs = {k: np.stack([observations[i][k] for i in pick]) for k in module.obs_keys}
+        action, log_prob, value = module.sample_batch(obs, rng)
+        out.append({"obs": {k: torch.from_numpy(v) for k, v in obs.items()}, "action": torch.from_numpy(action),
+                    "log_prob": torch.from_numpy(log_prob), "value": torch.from_numpy(value),
+                    "advantage": torch.randn(value.shape), "return": torch.randn(value.shape)})
+    return out
 
 
 def parts(cli, epsilon: float, n: int = 400) -> dict:
@@ -92,12 +120,20 @@ def parts(cli, epsilon: float, n: int = 400) -> dict:
 
     act_times = []
     act_rng = np.random.default_rng(1)
+    sampled = getattr(module, "on_policy", False)
     for o in observations[:n]:
         t0 = time.perf_counter()
-        module.act(o, epsilon, act_rng)
+        if sampled:  # what the rollout calls: a sampled action, its log-probability and the value
+            module.sample_batch({k: v[None] for k, v in o.items()}, act_rng)
+        else:
+            module.act(o, epsilon, act_rng)
         act_times.append(time.perf_counter() - t0)
 
-    update = time_updates(module, [buf.sample(32) for _ in range(n)], skip=20)
+    if sampled:
+        batches = _minibatches(module, observations, cli.datamodule.minibatch_size, n // 4, rng)
+        update = time_updates(module, batches, skip=10)
+    else:
+        update = time_updates(module, [buf.sample(32) for _ in range(n)], skip=20)
     return {"update_ms": 1e3 * update, "act_ms": 1e3 * statistics.median(act_times[20:]),
             "env_step_ms": 1e3 * env_step}
 
@@ -138,7 +174,7 @@ def measure(threads: int, loaded: bool, episodes: int, epsilon: float, recipe: s
         d = loop(cli)
     sum_of_parts = (d["env_steps"] * p["env_step_ms"] + d["acts"] * p["act_ms"] + d["updates"] * p["update_ms"]) / 1e3
     rate = d["env_steps"] / d["seconds"]
-    warmup_s = 20000 * p["env_step_ms"] / 1e3
+    warmup_s = 0.0 if getattr(cli.model, "on_policy", False) else 20000 * p["env_step_ms"] / 1e3  # no warm-up
     return {"recipe": recipe, "learner": type(cli.model).__name__, "torch_threads": torch.get_num_threads(),
             "load": "one busy process" if loaded else "idle", **p,
             "loop": d, "loop_env_steps_per_s": rate, "sum_of_parts_s": sum_of_parts,

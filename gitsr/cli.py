@@ -131,7 +131,8 @@ def fit_parser():
 
 def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: bool = False):
     """LightningCLI over any learner (``model: class_path:``, :class:`~gitsr.rl.learner.Learner`; the default
-    :class:`~gitsr.rl.MADQN`, ``recipes/defaults.yaml``) and :class:`~gitsr.rl.ReplayDataModule`.
+    :class:`~gitsr.rl.MADQN`, ``recipes/defaults.yaml``) and its experience (``data: class_path:``: the default
+    :class:`~gitsr.rl.ReplayDataModule`, or :class:`~gitsr.rl.RolloutDataModule` for on-policy learners).
 
     Trainer defaults: 3000 epochs (= training episodes), gradient clipping at 10 and ``last.ckpt``
     every 10 episodes and after the last (:class:`~gitsr.rl.checkpoint.EpisodeCheckpoint`). The recipes log to W&B
@@ -148,7 +149,6 @@ def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: 
 
     import lightning as L
 
-    from gitsr.rl import ReplayDataModule
     from gitsr.rl.checkpoint import AtomicCheckpointIO, EpisodeCheckpoint, check_resume, load_checkpoint
     from gitsr.rl.progress import RunProgressBar
 
@@ -210,7 +210,22 @@ def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: 
         def parse_arguments(self, parser, args) -> None:
             if parser_only:  # LightningCLI builds its parser and parses in one constructor: stop in between
                 raise ParserOnly(parser)
-            super().parse_arguments(parser, args)
+            if not run:
+                super().parse_arguments(parser, args)
+                return
+            # gitsr fit: a bad key or value is one line naming it (gitsr.rl.learner.config_error), not the usage
+            # and jsonargparse's union message
+            from jsonargparse import ArgumentError
+
+            from gitsr.rl.learner import config_error
+
+            subcommands = getattr(getattr(parser, "_subcommands_action", None), "_name_parser_map", {})
+            for p in (parser, *subcommands.values()):  # the fit subcommand's parser reports its own errors
+                p.exit_on_error = False
+            try:
+                super().parse_arguments(parser, args)
+            except ArgumentError as exc:
+                raise ValueError(config_error(exc)) from None
 
         def before_instantiate_classes(self) -> None:
             threads = self._get(self.config, "torch_threads")
@@ -222,6 +237,9 @@ def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: 
         def before_fit(self) -> None:
             # the env's arguments and the network's widths, and a checkpoint to resume, checked before any
             # run folder is made
+            if not hasattr(self.datamodule, "check_model"):
+                raise ValueError(f"data: {type(self.datamodule).__name__} is not an experience source of gitsr: "
+                                 "data.class_path takes gitsr.rl.ReplayDataModule or gitsr.rl.RolloutDataModule")
             self.datamodule.check_model(self.model)
             ckpt_path = self._get(self.config_init, "ckpt_path")
             if ckpt_path is not None and str(ckpt_path) not in LIGHTNING_CKPT_NAMES:
@@ -250,8 +268,9 @@ def lightning_cli(args: list[str] | None = None, run: bool = True, parser_only: 
 
     return GitsrCLI(
         L.LightningModule,  # any learner, named by its class_path (recipes/defaults.yaml: gitsr.rl.MADQN)
-        ReplayDataModule,
+        L.LightningDataModule,  # the learner's experience: gitsr.rl.ReplayDataModule, or RolloutDataModule (on-policy)
         subclass_mode_model=True,
+        subclass_mode_data=True,
         args=None if args is None else resolve_recipe_args(args),
         save_config_callback=SaveRunConfig,
         seed_everything_default=0,

@@ -131,21 +131,21 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
 
 def _check_network_fits(checkpoint: str, module, env_id: str, env_kwargs: dict[str, Any]) -> None:
     """Refuse env arguments whose observations the checkpoint's network cannot read (other widths, missing
-    keys), with :meth:`gitsr.rl.ReplayDataModule.check_model`, the check ``gitsr fit`` makes before training."""
+    keys), with :func:`gitsr.rl.data.check_learner_on_env`, the check ``gitsr fit`` makes before training."""
     import json
 
-    from gitsr.rl.data import ReplayDataModule
+    from gitsr.envs import make
+    from gitsr.rl.data import check_learner_on_env
 
-    dm = ReplayDataModule(env_id, env_kwargs)
+    env = make(env_id, **env_kwargs)  # the env's own refusal of its arguments comes as it is
     try:
-        dm.make_env()  # the env's own refusal of its arguments comes as it is
         try:
-            dm.check_model(module)
+            check_learner_on_env(module, env, env_id, per_cav_reward=False)
         except ValueError as exc:
             raise ValueError(f"{checkpoint}'s network does not fit {env_id} with env arguments "
                              f"{json.dumps(env_kwargs, default=str)}: {exc}") from None
     finally:
-        dm.teardown("evaluate")
+        env.close()
 
 
 def check_output(output: str | None) -> None:

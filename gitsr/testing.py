@@ -56,15 +56,15 @@ def permute_cavs(obs: dict, perm: list[int]) -> dict:
 
 
 def time_updates(module, batches: list[dict], skip: int = 10) -> float:
-    """Median seconds of one bare update of ``module`` (a learner with ``td_loss``: MADQN, QMIX): TD loss,
-    backward, gradient clipping at 10 of its trained parameters and an optimizer step, without Lightning; the
-    first ``skip`` are warm-up."""
+    """Median seconds of one bare update of ``module`` (a learner whose ``loss(batch)`` gives a ``.loss``: MADQN,
+    QMIX, MAPPO): the loss, backward, gradient clipping at 10 of its trained parameters and an optimizer step,
+    without Lightning; the first ``skip`` are warm-up."""
     opt = module.configure_optimizers()
     trained = [p for p in module.parameters() if p.requires_grad]
     times = []
     for b in batches:
         t0 = time.perf_counter()
-        loss = module.td_loss(b)
+        loss = module.loss(b).loss
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trained, 10.0)

@@ -118,3 +118,24 @@ def test_a_refused_video_format_leaves_no_folder(capsys, tmp_path):
     err = main_error(capsys, "render", "--policy", "keep", "--output", str(tmp_path / "newdir" / "x.png"))
     assert "render writes .gif or .mp4 videos" in err
     assert not (tmp_path / "newdir").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--config", "quick", "--data.nope=1"],
+     "Parser key \"data\": gitsr.rl.ReplayDataModule: Option 'nope' is not accepted"),
+    (["--config", "quick", "--data.num_envs=two"],
+     "Parser key \"data\": gitsr.rl.ReplayDataModule: Parser key \"num_envs\": Expected a <class 'int'>. Got value: two"),
+    (["--config", "mappo", "--data.buffer_size=10"],
+     "Parser key \"data\": gitsr.rl.RolloutDataModule: Option 'buffer_size' is not accepted"),
+    (["--config", "quick", "--data.class_path=gitsr.rl.RolloutDataModule"],
+     "MADQN does not learn on-policy"),
+])
+def test_a_bad_fit_argument_is_one_line_naming_it(args, message, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "fit", *args, "--trainer.logger=false",
+                           "--trainer.max_epochs=1"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"gitsr fit: error: {message}"), last
+    if "class_path" not in args[-1]:  # refused while parsing: nothing but the line
+        assert proc.stderr.strip().count("\n") == 0, proc.stderr
+    assert not (tmp_path / "runs").exists() and "Traceback" not in proc.stderr

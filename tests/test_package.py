@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 
 def test_import_needs_no_sumo_home_and_starts_nothing():
     env = {k: v for k, v in os.environ.items() if k != "SUMO_HOME"}
@@ -23,6 +25,7 @@ def test_env_runs_without_sumo_home(tmp_path):
     assert proc.returncode == 0, proc.stderr
 
 
+@pytest.mark.xdist_group("ray")  # it runs a grid on a local Ray: never beside the Ray tests of tests/experiments
 def test_a_wheel_installed_into_a_fresh_venv_carries_its_recipes_and_experiments(tmp_path):
     """`pip install .` (a wheel, not editable): recipes and experiment configs by name, from any folder."""
     import json

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from gitsr.cli import lightning_cli
-from gitsr.rl import MADQN, ReplayDataModule
+from gitsr.rl import MADQN, MAPPO, QMIX, ReplayDataModule, RolloutDataModule
 from gitsr.testing import obs_batch
 
 from gitsr import recipes
@@ -18,11 +18,29 @@ def test_the_paper_methods_have_recipes():
     assert PAPER <= {p.stem for p in RECIPES}
 
 
+#: the recipes of on-policy learners (the others train from a replay buffer)
+ON_POLICY = {"mappo", "mappo_quick", "ippo", "ippo_quick"}
+
+
+def _kind(name: str) -> tuple[type, type]:
+    if name in ON_POLICY:
+        return MAPPO, RolloutDataModule
+    return (QMIX if name.split("_")[0] in ("qmix", "vdn") else MADQN), ReplayDataModule
+
+
+def test_every_learner_has_a_recipe_and_a_quick_one():
+    names = {p.stem for p in RECIPES}
+    assert {"quick", "qmix", "qmix_quick", "vdn", "vdn_quick", "mappo", "mappo_quick", "ippo", "ippo_quick"} <= names
+
+
 @pytest.mark.parametrize("recipe", RECIPES, ids=lambda p: p.stem)
 def test_recipe_instantiates_and_runs(recipe, tmp_path):
+    """Every recipe builds its learner and experience, and its network gives each CAV's action values or
+    logits on observations of the env's layout."""
     cli = lightning_cli(["--config", str(recipe), "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}"],
                         run=False)
-    assert isinstance(cli.model, MADQN) and isinstance(cli.datamodule, ReplayDataModule)
+    learner, data = _kind(recipe.stem)
+    assert type(cli.model) is learner and type(cli.datamodule) is data
     assert cli.trainer.gradient_clip_val == 10.0
     q = cli.model(obs_batch(2))
     assert q.shape == (2, 4, 9) and torch.isfinite(q).all()
@@ -75,6 +93,7 @@ def _recipe_env_kwargs(recipe: str, env_id: str) -> dict:
     import gitsr  # noqa: F401
 
     data = yaml.safe_load((recipes.FOLDER / f"{recipe}.yaml").read_text()).get("data") or {}
+    data = data.get("init_args", data) if "class_path" in data else data  # data: {class_path, init_args}
     entry = gym.spec(env_id).entry_point
     module, name = entry.split(":")
     params = inspect.signature(getattr(__import__(module, fromlist=[name]), name)).parameters
@@ -84,21 +103,27 @@ def _recipe_env_kwargs(recipe: str, env_id: str) -> dict:
 @pytest.mark.parametrize("setting", SETTINGS)
 @pytest.mark.parametrize("recipe", [p.stem for p in RECIPES])
 def test_every_recipe_trains_unchanged_on_other_env_arguments_and_the_merge_task(recipe, setting, tmp_path):
-    """The recipe file as shipped, only data.env_id / data.env_kwargs changed: a real short fit on SUMO."""
+    """The recipe file as shipped, only data.env_id / data.env_kwargs changed (and less experience): a real
+    short fit on SUMO with updates."""
     env_id, kwargs = SETTINGS[setting]
     kwargs = {**_recipe_env_kwargs(recipe, env_id), **kwargs}
+    on_policy = recipe in ON_POLICY
+    less = (["--data.rollout_steps=16", "--data.minibatch_size=8", "--data.epochs=1"] if on_policy else
+            ["--data.warmup_steps=40", "--data.buffer_size=500", "--data.batch_size=8",
+             "--data.epsilon_decay_steps=50"])
     cli = lightning_cli(["--config", recipe, "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path}",
                          "--trainer.max_epochs=1", "--trainer.enable_progress_bar=false",
                          "--trainer.enable_model_summary=false", "--trainer.enable_checkpointing=false",
-                         f"--data.env_id={env_id}", f"--data.env_kwargs={kwargs}", "--data.warmup_steps=40",
-                         "--data.buffer_size=500", "--data.batch_size=8", "--data.epsilon_decay_steps=50"],
-                        run=False)
+                         f"--data.env_id={env_id}", f"--data.env_kwargs={kwargs}", *less], run=False)
     cli.trainer.fit(cli.model, datamodule=cli.datamodule)
     assert cli.trainer.global_step > 0 and cli.datamodule.episodes == 1
     n_cavs = kwargs.get("n_cavs", 4)
-    assert cli.model.q_network.n_actions == 9 and cli.datamodule.env is None  # closed after the fit
-    stored = {k: torch.from_numpy(v[:2]) for k, v in cli.datamodule.buffer.obs.items()}  # two real observations
-    q = cli.model.q_network(stored)
+    assert cli.datamodule.env is None  # closed after the fit
+    if on_policy:  # two real observations of the last rollout
+        stored = {k: torch.from_numpy(v[:2, 0]) for k, v in cli.datamodule.rollout.obs.items()}
+    else:
+        stored = {k: torch.from_numpy(v[:2]) for k, v in cli.datamodule.buffer.obs.items()}
+    q = cli.model(stored)
     assert q.shape == (2, n_cavs, 9) and torch.isfinite(q).all()
 
 
@@ -131,7 +156,9 @@ def test_print_config_of_paper_recipes_is_table_ii(name, capsys):
         main(["fit", "--config", name, "--print_config"])
     assert done.value.code in (0, None)
     config = yaml.safe_load(capsys.readouterr().out)
-    trainer, model, data = config["trainer"], config["model"]["init_args"], config["data"]
+    trainer, model = config["trainer"], config["model"]["init_args"]
+    assert config["data"]["class_path"] == "gitsr.rl.ReplayDataModule"
+    data = config["data"]["init_args"]
     assert config["model"]["class_path"] == "gitsr.rl.MADQN"  # the learner, by class path
     assert trainer["max_epochs"] == 3000  # training episodes
     assert (data["warmup_steps"], data["batch_size"], data["buffer_size"]) == (20000, 32, 1_000_000)

@@ -400,7 +400,8 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
                 except Exception as key_exc:
                     raise ValueError(f"trial {trial.name}: override {key}={value!r}: {_one_line(key_exc)}") from None
             raise ValueError(f"trial {trial.name}: overrides: {_one_line(exc)}") from None
-        env_check(config.data.env_id, dict(config.data.env_kwargs or {}), f"trial {trial.name}")
+        data = config.data.init_args  # the datamodule's arguments (data: class_path, init_args)
+        env_check(data.env_id, dict(data.env_kwargs or {}), f"trial {trial.name}")
         if trial.recipe not in learners_checked:  # its constructor's checks (a null, a range), once per recipe
             try:
                 check_learner_config(config.model)

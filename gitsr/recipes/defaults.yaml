@@ -19,13 +19,15 @@ model:
       class_path: torch.optim.Adam
       init_args: {lr: 1.0e-4, fused: true}  # fused Adam: 4x faster steps on CPU than the default
 data:
-  env_id: gitsr/HighwayOffRamp-v0
-  env_kwargs: {}
-  batch_size: 32
-  buffer_size: 1000000
-  warmup_steps: 20000
-  epsilon_start: 0.99
-  epsilon_end: 0.001
-  epsilon_decay_steps: 40000
-  train_every: 2  # one update every 2 env steps (the paper leaves it open; see README)
-  seed: 0
+  class_path: gitsr.rl.ReplayDataModule  # the learner's experience; on-policy learners: gitsr.rl.RolloutDataModule
+  init_args:
+    env_id: gitsr/HighwayOffRamp-v0
+    env_kwargs: {}
+    batch_size: 32
+    buffer_size: 1000000
+    warmup_steps: 20000
+    epsilon_start: 0.99
+    epsilon_end: 0.001
+    epsilon_decay_steps: 40000
+    train_every: 2  # one update every 2 env steps (the paper leaves it open; see README)
+    seed: 0

@@ -9,7 +9,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Learner", "learner_class", "check_learner_config", "config_error", "DEFAULT_LEARNER"]
+__all__ = ["Learner", "learner_class", "check_learner_config", "config_error", "log_episode", "DEFAULT_LEARNER"]
 
 #: the learner of checkpoints that name none (written before learners were chosen by class path)
 DEFAULT_LEARNER = "gitsr.rl.MADQN"
@@ -17,7 +17,12 @@ DEFAULT_LEARNER = "gitsr.rl.MADQN"
 
 @runtime_checkable
 class Learner(Protocol):
-    """A LightningModule that acts for the env and trains on what :class:`gitsr.rl.ReplayDataModule` gives it.
+    """A LightningModule that acts for the env and trains on what its datamodule gives it: a replay learner
+    (:class:`gitsr.rl.MADQN`, :class:`gitsr.rl.QMIX`) on :class:`gitsr.rl.ReplayDataModule`'s batches, an
+    on-policy one (``on_policy = True``: :class:`gitsr.rl.MAPPO`) on :class:`gitsr.rl.RolloutDataModule`'s
+    minibatches, which also asks it for ``sample_batch(obs, rng) -> (actions, log_probs, critic outputs)``,
+    ``values(obs)`` (the critic's outputs), ``value_of(outputs)`` (values from them: a value normalisation
+    undone), ``gamma`` and ``gae_lambda``. Both datamodules collect with :class:`gitsr.rl.Collector`.
 
     - ``obs_keys``: the observation keys it reads (the replay stores those).
     - ``act(obs, epsilon, rng)``: actions ``(n_cavs,)`` for one unbatched observation; ``epsilon=0`` is the
@@ -80,11 +85,17 @@ def config_error(exc: BaseException) -> str:
         if not any(w in inner_text for w in _WRAPPERS):
             break
         inner = inner.__cause__ or inner.__context__
-    lines = [line.strip() for line in text.splitlines()]
-    for k, line in enumerate(lines):
-        if line.startswith("- Problem with given class_path") and k + 1 < len(lines):
+    raw = text.splitlines()
+    for k, line in enumerate(raw):
+        if line.strip().startswith("- Problem with given class_path") and k + 1 < len(raw):
             where = line.split("'")[1] if "'" in line else "the class"
-            return f"{key}{where}: {lines[k + 1]}"
+            depth = len(line) - len(line.lstrip())
+            reason = []  # the lines under it, to the next item at its depth: 'Parser key "x": Expected ...'
+            for more in raw[k + 1:]:
+                if len(more) - len(more.lstrip()) <= depth:
+                    break
+                reason.append(more.strip())
+            return f"{key}{where}: {' '.join(reason)}"
     return " ".join(text.split())
 
 
@@ -102,3 +113,16 @@ def check_learner_config(model: Any) -> None:
         parser.instantiate_classes(config)
     except Exception as exc:  # jsonargparse's errors, the constructor's own
         raise ValueError(config_error(exc)) from None
+
+
+def log_episode(module: Any) -> None:
+    """Log the training episode that just ended (the datamodule's ``last_episode``) as ``episode/*``: what every
+    learner's ``on_train_epoch_end`` does, one epoch being one training episode."""
+    dm = getattr(module.trainer, "datamodule", None)
+    episode = getattr(dm, "last_episode", None)
+    if not episode:
+        return
+    for name in ("return", "success_rate", "collisions"):
+        module.log(f"episode/{name}", episode[name], prog_bar=True)
+    for name in ("mean_speed", "epsilon", "episode_steps", "env_steps", "env_steps_per_s"):
+        module.log(f"episode/{name}", episode[name])

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["LossOutput", "DQNLoss", "QMixLoss", "greedy_values"]
+__all__ = ["LossOutput", "DQNLoss", "QMixLoss", "greedy_values", "PPOLoss", "PPOLossOutput", "masked_logits"]
 
 
 class LossOutput(NamedTuple):
@@ -126,3 +126,104 @@ class QMixLoss:
         if "weights" in batch:
             loss = loss * batch["weights"].to(q.dtype)
         return LossOutput(loss.mean(), (q_tot - target).detach().abs())
+
+
+class PPOLossOutput(NamedTuple):
+    """``loss``: the scalar to minimise (policy + ``value_coef`` value - ``entropy_coef`` entropy); the rest,
+    without gradient, for logging: each term, the approximate KL between the old and new policy, and the
+    fraction of present CAV rows whose ratio was clipped."""
+
+    loss: Tensor
+    policy_loss: Tensor
+    value_loss: Tensor
+    entropy: Tensor
+    approx_kl: Tensor
+    clip_fraction: Tensor
+
+
+def masked_logits(logits: Tensor, obs: dict[str, Tensor], action_masking: bool) -> Tensor:
+    """``logits`` with the actions ``obs["action_mask"]`` forbids at the dtype's lowest value (their
+    probability is exactly 0, never sampled, and nothing is ``nan``); absent CAVs' rows keep every action."""
+    if not action_masking:
+        return logits
+    allowed = obs["action_mask"].bool() | ~obs["agent_mask"].bool().unsqueeze(-1)
+    return logits.masked_fill(~allowed, torch.finfo(logits.dtype).min)
+
+
+def _present_mean(x: Tensor, present: Tensor, count: Tensor) -> Tensor:
+    # where, not a product: an absent row may hold anything (an inf ratio), never a nan in the sum
+    return torch.where(present.bool(), x, 0.0).sum() / count
+
+
+class PPOLoss:
+    r"""The clipped PPO objective (Schulman et al., 2017) over each present CAV, as MAPPO (Yu et al., 2022)
+    uses it: decentralised actor, a critic whose values may read the whole scene.
+
+    For each present CAV row: ``rho = exp(log pi(a|o) - log pi_old(a|o))``, the policy loss
+    ``-min(rho A, clip(rho, 1 - clip, 1 + clip) A)`` (``A`` normalised over the batch's present rows with
+    ``normalize_advantages``), the value loss ``max((V - R)^2, (V_old + clip(V - V_old, -value_clip,
+    value_clip) - R)^2) / 2`` (plain ``(V - R)^2 / 2`` with ``value_clip=None``) and the policy's entropy;
+    each a mean over the present rows only: absent CAVs (``obs["agent_mask"] == 0``) contribute to no term.
+    With ``action_masking`` the log-probabilities and entropy are those of the policy over the allowed actions.
+
+    Args:
+        clip: the ratio's clip range (default ``0.2``).
+        value_clip: the value's clip range around the old value (default ``0.2``; ``None``: unclipped).
+        value_coef: weight of the value loss (default ``0.5``).
+        entropy_coef: weight of the entropy bonus (default ``0.01``).
+        normalize_advantages: (default ``True``).
+        action_masking: (default ``False``).
+
+    Shapes:
+        - **batch:** ``obs`` (a dict of ``(B, ...)``), ``action``, ``log_prob``, ``value``, ``advantage``,
+          ``return`` (each ``(B, C)``), optionally ``valid`` ``(B,)`` (rows out of every term where false).
+        - **output:** :class:`PPOLossOutput` of scalars.
+    """
+
+    def __init__(self, clip: float = 0.2, value_clip: float | None = 0.2, value_coef: float = 0.5,
+                 entropy_coef: float = 0.01, normalize_advantages: bool = True, action_masking: bool = False) -> None:
+        if not clip > 0 or (value_clip is not None and not value_clip > 0):
+            raise ValueError(f"clip and value_clip must be positive, got {clip}, {value_clip}")
+        if not (value_coef >= 0 and entropy_coef >= 0):
+            raise ValueError(f"value_coef and entropy_coef must be non-negative, got {value_coef}, {entropy_coef}")
+        self.clip, self.value_clip, self.value_coef, self.entropy_coef = clip, value_clip, value_coef, entropy_coef
+        self.normalize_advantages, self.action_masking = normalize_advantages, action_masking
+
+    def __call__(self, actor: nn.Module, critic: nn.Module, batch: dict) -> PPOLossOutput:
+        obs = batch["obs"]
+        present = obs["agent_mask"].float()  # (B, C)
+        if "valid" in batch:  # a step whose outcome never came (its worker died): out with all its CAVs
+            present = present * batch["valid"].float().unsqueeze(-1)
+        count = present.sum().clamp(min=1.0)
+        logits = masked_logits(actor(obs), obs, self.action_masking)
+        log_probs = torch.log_softmax(logits, dim=-1)
+        log_prob = log_probs.gather(-1, batch["action"].long().unsqueeze(-1)).squeeze(-1)
+        entropy = -(log_probs.exp() * log_probs).sum(-1)  # 0 * log 0 terms are 0 * (finite lowest): 0
+        on = present.bool()
+        # an absent row may hold anything (an inf): replaced before use, so no nan reaches a gradient either
+        advantage = torch.where(on, batch["advantage"].float(), 0.0)
+        if self.normalize_advantages:
+            mean = _present_mean(advantage, present, count)
+            std = (_present_mean((advantage - mean) ** 2, present, count)).sqrt()
+            advantage = (advantage - mean) / (std + 1e-8)
+        # 0 on absent rows before exp: whatever was stored there, no inf (and no nan gradient) comes of it
+        log_ratio = torch.where(on, log_prob - batch["log_prob"].float(), 0.0)
+        ratio = log_ratio.exp()
+        clipped = ratio.clamp(1.0 - self.clip, 1.0 + self.clip)
+        policy = -torch.min(ratio * advantage, clipped * advantage)
+        value = critic(obs).squeeze(-1)
+        target = torch.where(on, batch["return"].float(), value.detach())
+        old = torch.where(on, batch["value"].float(), value.detach())
+        value_loss = (value - target) ** 2
+        if self.value_clip is not None:
+            value_clipped = old + (value - old).clamp(-self.value_clip, self.value_clip)
+            value_loss = torch.max(value_loss, (value_clipped - target) ** 2)
+        policy_loss = _present_mean(policy, present, count)
+        value_loss = 0.5 * _present_mean(value_loss, present, count)
+        entropy_mean = _present_mean(entropy, present, count)
+        loss = policy_loss + self.value_coef * value_loss - self.entropy_coef * entropy_mean
+        with torch.no_grad():
+            approx_kl = _present_mean((ratio - 1.0) - log_ratio, present, count)
+            clip_fraction = _present_mean(((ratio - 1.0).abs() > self.clip).float(), present, count)
+        return PPOLossOutput(loss, policy_loss.detach(), value_loss.detach(), entropy_mean.detach(), approx_kl,
+                             clip_fraction)

@@ -12,6 +12,7 @@ from lightning.pytorch.cli import OptimizerCallable
 from torch import Tensor, nn
 
 from gitsr.rl.device import to_device
+from gitsr.rl.learner import log_episode
 from gitsr.rl.losses import DQNLoss, LossOutput
 from gitsr.rl.targets import HardUpdate, SoftUpdate, hard_copy
 
@@ -192,14 +193,7 @@ class MADQN(L.LightningModule):
 
     def on_train_epoch_end(self) -> None:
         """One epoch is one training episode: log its metrics."""
-        dm = getattr(self.trainer, "datamodule", None)
-        episode = getattr(dm, "last_episode", None)
-        if not episode:
-            return
-        for name in ("return", "success_rate", "collisions"):
-            self.log(f"episode/{name}", episode[name], prog_bar=True)
-        for name in ("mean_speed", "epsilon", "episode_steps", "env_steps", "env_steps_per_s"):
-            self.log(f"episode/{name}", episode[name])
+        log_episode(self)
 
     def configure_optimizers(self):
         return self.optimizer_factory(self.q_network.parameters())

@@ -142,7 +142,8 @@ class InitFromCheckpoint(L.Callback):
                     continue
                 updates[key] = source[key]
         pl_module.load_state_dict(updates, strict=False)
-        pl_module.sync_target()
+        if hasattr(pl_module, "sync_target"):  # a learner with target networks: they start as copies
+            pl_module.sync_target()
         self.copied = sorted(updates)
         # per parameter, not per module: a tensor kept fresh (other shape) must go on training
         params = dict(pl_module.named_parameters())

@@ -19,6 +19,10 @@ from gitsr.experiments import ExperimentConfig
 
 RECIPES = Path(__file__).parents[2] / "recipes"
 
+# one xdist worker runs them all (make test: --dist loadgroup): the module's grid fixture is shared, and no two
+# Ray clusters of these tests start at once
+pytestmark = pytest.mark.xdist_group("ray")
+
 
 def write(path: Path, data: dict) -> Path:
     path.write_text(yaml.safe_dump(data))

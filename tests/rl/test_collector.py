@@ -1,0 +1,89 @@
+"""The collector: one loop for one env in this process and N in worker processes, on real SUMO."""
+
+import numpy as np
+import pytest
+
+import gitsr
+from gitsr.rl.collector import TRAIN_SEED_OFFSET, Collector, LinearEpsilon
+
+KWARGS = {"max_episode_steps": 12}
+
+
+def keep_policy(obs, epsilon, rng):
+    """The same action for every CAV of every env: nothing random, so that runs can be compared."""
+    return np.ones(obs["agent_mask"].shape, np.int64)
+
+
+def record(collector: Collector, episodes: int) -> dict[int, list]:
+    """Each env's transitions (reward, terminated, truncated, the observation's features) until ``episodes``
+    episodes have ended."""
+    seen: dict[int, list] = {}
+
+    def store(i, obs, action, reward, next_obs, terminated, truncated, discount):
+        seen.setdefault(i, []).append((float(reward), terminated, truncated, obs["features"].tobytes()))
+
+    for _ in collector.collect(keep_policy, store):
+        if len(collector.finished) >= episodes:
+            return seen
+    raise AssertionError("unreachable: collect never ends by itself")
+
+
+def test_linear_epsilon_and_its_bounds():
+    schedule = LinearEpsilon(1.0, 0.1, 10)
+    assert [schedule(s) for s in (0, 5, 10, 50)] == pytest.approx([1.0, 0.55, 0.1, 0.1])
+    with pytest.raises(ValueError, match="epsilon_end <= epsilon_start"):
+        LinearEpsilon(0.1, 0.5)
+
+
+def test_one_env_and_two_workers_play_the_same_first_episode():
+    """Env 0 of two workers starts on the first episode seed, as the one in-process env does: with a policy
+    that draws nothing, its episode is the same transition for transition; env 1's is another (the second
+    seed). Episodes end by truncation at 12 steps and count 12 env steps each."""
+    one = Collector(gitsr.ENV_ID, KWARGS, num_envs=1, seed=3)
+    two = Collector(gitsr.ENV_ID, KWARGS, num_envs=2, seed=3)
+    try:
+        a = record(one, 1)
+        b = record(two, 2)
+        assert [e["episode_steps"] for e in two.finished] == [12.0, 12.0]
+    finally:
+        one.close()
+        two.close()
+    assert len(a[0]) == 12 and a[0] == b[0]
+    assert len(b[1]) == 12 and b[1] != b[0]
+    assert one.env_steps == 12 and two.env_steps == 24
+
+
+def test_warm_up_steps_move_nothing_and_episode_seeds_are_training_seeds():
+    collector = Collector(gitsr.ENV_ID, KWARGS, exploration=LinearEpsilon(1.0, 0.0, 100), seed=0)
+    seeds = []
+    try:
+        collector.start()
+        reset = collector.envs.reset
+
+        def spy(i, seed):
+            seeds.append(seed)
+            return reset(i, seed)
+
+        collector.envs.reset = spy
+        steps = collector.collect(collector.random_policy, lambda *t: None, count=False)
+        for _ in range(30):  # two episodes and a half, none of it training
+            next(steps)
+        assert collector.env_steps == 0 and collector.finished == [] and collector.epsilon == 1.0
+        assert len(seeds) == 3 and all(TRAIN_SEED_OFFSET <= s < 2 * TRAIN_SEED_OFFSET for s in seeds)
+    finally:
+        collector.close()
+
+
+def test_n_step_transitions_come_through_the_collector():
+    got = []
+    collector = Collector(gitsr.ENV_ID, KWARGS, n_step=3, gamma=0.5, seed=1)
+    try:
+        for _ in collector.until_episode_end(keep_policy, lambda *t: got.append(t)):
+            pass
+    finally:
+        collector.close()
+    discounts = [t[-1] for t in got]
+    # 12 steps, truncated: ten full windows (gamma^3), then the last two, shortened (gamma^2, gamma)
+    assert len(got) == 12 and discounts == [0.125] * 10 + [0.25, 0.5]
+    with pytest.raises(ValueError, match="n-step returns need the learner's gamma"):
+        Collector(gitsr.ENV_ID, n_step=3).start()  # before any env is built
