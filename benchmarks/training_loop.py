@@ -9,7 +9,8 @@ In one process, one after the other, for each recipe of ``--recipes`` (default t
     learner's ``sample_batch``, as its rollouts call it) on recorded observations;
 (c) ``env_step``: one env step alone (random actions; resets counted per step);
 (d) ``loop``: ``gitsr fit`` itself, in this process, for ``--episodes`` training episodes after
-    a short warm-up, timed from the first training episode's start to the last one's end.
+    a short warm-up, timed from the first update (a replay learner: the warm-up is over; an on-policy
+    learner: from the first training episode's start, its first rollout included) to the end.
 
 ``(d) / (steps * c + acts * b + updates * a)`` is the loop's overhead ratio (1.0 = nothing but
 its parts). The loop runs at a fixed epsilon (``--epsilon``) so that every step acts greedily,
@@ -148,10 +149,18 @@ def loop(cli) -> dict:
             self.end = None
             self.updates = 0
 
-        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
-            if self.start is None:  # the warm-up is over when the first batch comes
+        def _begin(self, trainer) -> None:
+            if self.start is None:
                 self.start, self.steps0 = time.perf_counter(), trainer.datamodule.env_steps
-            self.updates += 1
+
+        def on_train_epoch_start(self, trainer, pl_module):
+            if getattr(pl_module, "on_policy", False):  # no warm-up: its first rollout is part of the loop
+                self._begin(trainer)
+
+        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+            self._begin(trainer)  # a replay learner's warm-up is over when the first batch comes
+            if not (isinstance(batch, dict) and batch.get("no_update")):  # the pause after a rollout: no update
+                self.updates += 1
 
         def on_train_end(self, trainer, pl_module):
             self.end = time.perf_counter()
