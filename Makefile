@@ -36,7 +36,7 @@ evaluate: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check gitsr tests benchmarks
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=25
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/env_step.py

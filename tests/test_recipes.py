@@ -100,8 +100,15 @@ def _recipe_env_kwargs(recipe: str, env_id: str) -> dict:
     return {k: v for k, v in (data.get("env_kwargs") or {}).items() if k in params}
 
 
-@pytest.mark.parametrize("setting", SETTINGS)
-@pytest.mark.parametrize("recipe", [p.stem for p in RECIPES])
+def _fits() -> list[tuple[str, str]]:
+    """Every recipe on both tasks: the merge task and 8 CAVs on the off-ramp task (the agent count is what a
+    mixer or a critic over the scene depends on). The other layouts (HDVs, lanes: the grids' widths) with
+    the paper's 7 methods, whose encoders every other recipe reuses."""
+    pairs = [(p.stem, s) for p in RECIPES for s in ("merge", "n_cavs=8")]
+    return pairs + [(name, s) for name in sorted(PAPER) for s in ("n_hdvs=6", "n_lanes=4")]
+
+
+@pytest.mark.parametrize("recipe, setting", _fits())
 def test_every_recipe_trains_unchanged_on_other_env_arguments_and_the_merge_task(recipe, setting, tmp_path):
     """The recipe file as shipped, only data.env_id / data.env_kwargs changed (and less experience): a real
     short fit on SUMO with updates."""
