@@ -1,6 +1,7 @@
 """The run's progress bar, on a real short fit (in this process: one env, closed after)."""
 
 import io
+import re
 from types import SimpleNamespace
 
 import lightning as L
@@ -35,8 +36,10 @@ def test_one_bar_over_the_run_with_the_latest_figures(tmp_path):
     assert any(line.startswith("warm-up: 100%") and "300/300" in line for line in lines)
     final = [line for line in lines if line.startswith("train: 100%")]
     assert final and "3/3" in final[-1]
-    for field in ("steps/s=", "return=", "success=", "coll=", "episode/s"):
+    for field in ("steps/s=", "return=", "success=", "coll="):
         assert field in final[-1], field
+    # the rate in episodes: tqdm writes "1.3s/episode" below one a second, "4.7 episode/s" above
+    assert re.search(r"\d(s/episode| ?episode/s)", final[-1]), final[-1]
 
 
 def test_gitsr_fit_uses_it_instead_of_lightnings_bar_per_episode(tmp_path):
