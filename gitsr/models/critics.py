@@ -7,7 +7,8 @@ from typing import Any, cast
 import torch
 from torch import Tensor, nn
 
-from gitsr.models.mixers import scene_summary
+from gitsr.models.mixers import masked_mean_max, scene_summary
+from gitsr.models.q_network import check_branches
 
 __all__ = ["SceneCritic"]
 
@@ -32,11 +33,7 @@ class SceneCritic(nn.Module):
 
     def __init__(self, branches: list[nn.Module], head_hidden: tuple[int, ...] | list[int] = (256,)) -> None:
         super().__init__()
-        if not branches:
-            raise ValueError("SceneCritic needs at least one branch")
-        for b in branches:
-            if not hasattr(b, "out_dim") or not hasattr(b, "obs_keys"):
-                raise ValueError(f"{type(b).__name__} is not a branch: it needs out_dim and obs_keys")
+        check_branches(branches, "SceneCritic")
         self.branches = nn.ModuleList(branches)
         layers: list[nn.Module] = []
         for k, h in enumerate(head_hidden):
@@ -51,11 +48,7 @@ class SceneCritic(nn.Module):
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:
         h = torch.cat([b(obs) for b in self.branches], dim=-1)  # (B, C, D)
-        present = obs["agent_mask"].bool().unsqueeze(-1)
-        count = present.sum(1, keepdim=True).clamp(min=1)
-        mean = h.masked_fill(~present, 0.0).sum(1, keepdim=True) / count
-        top = h.masked_fill(~present, -torch.inf).max(1, keepdim=True).values
-        top = torch.where(torch.isfinite(top), top, 0.0)
+        mean, top = (t.unsqueeze(1) for t in masked_mean_max(h, obs["agent_mask"]))
         scene = scene_summary(obs).to(h.dtype).unsqueeze(1)
         n = h.shape[1]
         return self.head(torch.cat([h, mean.expand(-1, n, -1), top.expand(-1, n, -1), scene.expand(-1, n, -1)],

@@ -11,18 +11,23 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["VDNMixer", "QMixer", "scene_summary"]
+__all__ = ["VDNMixer", "QMixer", "scene_summary", "masked_mean_max"]
+
+
+def masked_mean_max(x: Tensor, present: Tensor) -> tuple[Tensor, Tensor]:
+    """The mean and the max over dim 1 of the rows of ``x`` ``(B, N, D)`` where ``present`` ``(B, N)``, each
+    ``(B, D)``; zeros where no row is present."""
+    present = present.bool().unsqueeze(-1)
+    count = present.sum(1).clamp(min=1)
+    mean = x.masked_fill(~present, 0.0).sum(1) / count
+    top = x.masked_fill(~present, -torch.inf).max(1).values
+    return mean, torch.where(torch.isfinite(top), top, 0.0)
 
 
 def scene_summary(obs: dict[str, Tensor]) -> Tensor:
     """``(B, 2 F)``: the mean and the max of the present vehicles' feature rows (``features``,
     ``vehicle_mask``): a fixed-width scene state for any number of vehicles (zeros where none is present)."""
-    features = obs["features"].float()
-    present = obs["vehicle_mask"].bool().unsqueeze(-1)
-    count = present.sum(1).clamp(min=1)
-    mean = features.masked_fill(~present, 0.0).sum(1) / count
-    top = features.masked_fill(~present, -torch.inf).max(1).values
-    return torch.cat([mean, torch.where(torch.isfinite(top), top, 0.0)], dim=-1)
+    return torch.cat(masked_mean_max(obs["features"].float(), obs["vehicle_mask"]), dim=-1)
 
 
 class VDNMixer(nn.Module):

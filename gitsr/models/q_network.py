@@ -10,6 +10,15 @@ from torch import Tensor, nn
 __all__ = ["QNetwork", "ConcatFusion"]
 
 
+def check_branches(branches: list[nn.Module], owner: str) -> None:
+    """At least one branch, each with ``out_dim`` and ``obs_keys``: else an error naming ``owner``."""
+    if not branches:
+        raise ValueError(f"{owner} needs at least one branch")
+    for b in branches:
+        if not hasattr(b, "out_dim") or not hasattr(b, "obs_keys"):
+            raise ValueError(f"{type(b).__name__} is not a branch: it needs out_dim and obs_keys")
+
+
 class ConcatFusion(nn.Module):
     """Concatenates the branches' per-CAV embeddings (GITSR eq. 10: Concat(X_L, H_l)).
 
@@ -51,11 +60,7 @@ class QNetwork(nn.Module):
     def __init__(self, branches: list[nn.Module], head_hidden: tuple[int, ...] | list[int] = (256,),
                  n_actions: int = 9, fusion: nn.Module | None = None, head: nn.Module | None = None) -> None:
         super().__init__()
-        if not branches:
-            raise ValueError("QNetwork needs at least one branch")
-        for b in branches:
-            if not hasattr(b, "out_dim") or not hasattr(b, "obs_keys"):
-                raise ValueError(f"{type(b).__name__} is not a branch: it needs out_dim and obs_keys")
+        check_branches(branches, "QNetwork")
         self.branches = nn.ModuleList(branches)
         self.fusion = fusion if fusion is not None else ConcatFusion()
         self.n_actions = n_actions
