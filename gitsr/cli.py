@@ -11,7 +11,6 @@ import sys
 from pathlib import Path
 
 
-
 def run_dir(trainer) -> str:
     """The run's own folder, where ModelCheckpoint puts its ``checkpoints/``: ``save_dir/name/version``."""
     logger = trainer.logger
@@ -325,6 +324,16 @@ def _experiment(args: argparse.Namespace) -> None:
         raise SystemExit(1)
 
 
+def _tune(args: argparse.Namespace) -> None:
+    from gitsr.experiments.search import SearchConfig, run_search
+
+    cfg = SearchConfig.from_yaml(args.config)
+    if args.address:
+        cfg.address = args.address
+    summary = run_search(cfg)
+    print(json.dumps({k: v for k, v in summary.items() if k != "samples"}, indent=2, default=str))
+
+
 def _report(args: argparse.Namespace) -> None:
     from gitsr.experiments.report import write_report
 
@@ -334,9 +343,28 @@ def _report(args: argparse.Namespace) -> None:
         if not sep or not a or not b:
             raise ValueError(f"--compare takes METHOD:OTHER, got {spec!r}")
         pairs.append((a, b))
-    result = write_report(args.folder, args.output, window=args.window, comparisons=pairs or None, also=args.also)
+    folders: list[str | Path] = [_local_results(f) for f in [args.folder, *(args.also or [])]]
+    output = args.output
+    if output is None and folders[0] != args.folder:  # a URI: the report is written here, not into the storage
+        output = str(Path("runs") / "reports" / args.folder.rstrip("/").rsplit("/", 1)[-1])
+    result = write_report(folders[0], output, window=args.window, comparisons=pairs or None, also=folders[1:] or None)
     print(result.pop("table"))
     print(json.dumps(result, indent=2))
+
+
+def _local_results(folder: str) -> str:
+    """An experiment folder to report on: a local one as it is; one in storage (``s3://bucket/path/name``) fetched
+    into a temporary folder, but its checkpoints and W&B runs."""
+    from gitsr.experiments.storage import Storage, is_uri
+
+    if not is_uri(folder):
+        return folder
+    import tempfile
+
+    local = Path(tempfile.mkdtemp(prefix="gitsr-report-")) / folder.rstrip("/").rsplit("/", 1)[-1]
+    if not Storage.open(folder).fetch(local):
+        raise FileNotFoundError(f"{folder} holds no files")
+    return str(local)
 
 
 def parse_env_kwargs(text: str | None) -> dict | None:
@@ -432,6 +460,11 @@ def main(argv: list[str] | None = None) -> None:
     ex.add_argument("--config", required=True, help="an experiments/<name>.yaml")
     ex.add_argument("--address", help="a running Ray cluster to spread the trials over (default: a local Ray)")
     ex.set_defaults(func=_experiment)
+    tn = commands.add_parser("tune", help="a hyperparameter search of one recipe on Ray Tune (ASHA on the validation "
+                                          "metric); writes the best configuration as a recipe")
+    tn.add_argument("--config", required=True, help="a search YAML (name, recipe, space, ...)")
+    tn.add_argument("--address", help="a running Ray cluster to spread the samples over (default: a local Ray)")
+    tn.set_defaults(func=_tune)
     rp = commands.add_parser("report", help="results table and figures of an experiment folder")
     rp.add_argument("folder", help="the experiment folder (runs/experiments/<name>)")
     rp.add_argument("--output", help="where to write (default <folder>/report)")
@@ -450,7 +483,7 @@ def main(argv: list[str] | None = None) -> None:
         if threads and args.checkpoint:  # reference policies never load torch
             set_torch_threads(threads)
         args.func(args)
-    except (ValueError, RuntimeError, FileNotFoundError, KeyError) as exc:
+    except (ValueError, RuntimeError, OSError, KeyError) as exc:  # OSError: a file, or a storage it cannot reach
         print(f"gitsr {args.command}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
 

@@ -6,9 +6,11 @@ import sys
 
 import pytest
 
+from tests import cli
+
 
 def gitsr(*args):
-    return subprocess.run([sys.executable, "-m", "gitsr.cli", *args], capture_output=True, text=True, timeout=300)
+    return cli.gitsr(*args, timeout=300)
 
 
 @pytest.mark.parametrize("policy", ["random", "sumo"])

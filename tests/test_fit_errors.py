@@ -2,21 +2,19 @@
 one line, exit code 2, no run folder. Each command in its own process (libsumo: one simulation per process)."""
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 from gitsr.testing import PickleTrap
+from tests import cli
 
 TINY = ["--config", "madqn", "--trainer.max_epochs=1", "--data.warmup_steps=16", "--data.batch_size=8",
         "--data.buffer_size=100", "--data.train_every=8", "--trainer.enable_progress_bar=false"]
 
 
 def gitsr(*args, cwd=None, env=None):
-    return subprocess.run([sys.executable, "-m", "gitsr.cli", *args], capture_output=True, text=True, timeout=600,
-                          cwd=cwd, env=env)
+    return cli.gitsr(*args, cwd=cwd, env=env)
 
 
 def csv_logger(save_dir: Path) -> list[str]:

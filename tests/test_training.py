@@ -3,12 +3,12 @@
 import csv
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+
+from tests import cli
 
 RECIPE = str(Path(__file__).parents[1] / "recipes" / "quick.yaml")
 SMALL = ["--data.warmup_steps=64", "--data.buffer_size=4000", "--data.epsilon_decay_steps=200",
@@ -16,8 +16,7 @@ SMALL = ["--data.warmup_steps=64", "--data.buffer_size=4000", "--data.epsilon_de
 
 
 def gitsr(*args, cwd=None, env=None):
-    return subprocess.run([sys.executable, "-m", "gitsr.cli", *args], capture_output=True, text=True, timeout=600,
-                          cwd=cwd, env=env)
+    return cli.gitsr(*args, cwd=cwd, env=env)
 
 
 def fit(out: Path, *extra, episodes=2):

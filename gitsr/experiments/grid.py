@@ -1,52 +1,63 @@
 """An experiment: a grid of recipes x seeds trained on Ray, then evaluated with the reference policies.
 
 Each trial is one ``gitsr fit`` in its own process (libsumo: one simulation per process),
-scheduled as a Ray task with ``cpus_per_trial`` CPUs: a local Ray runs as many trials at once as
-the cores allow; given the ``address`` of a running Ray cluster, the same grid spreads over it
-(each node needs this package installed). A trial that fails is retried ``max_retries`` times,
-then reported; the others go on. Every attempt at a trial (a retry, a re-run after an
-interruption) starts from an empty trial folder, so what is evaluated is always the model that
-attempt trained. A trial that finished (``done.json``) is skipped on re-run only if it ran the
-same configuration (recipe file contents, seed, overrides, evaluation settings); a changed
-configuration is refused, naming the trials and what changed.
+scheduled as a Ray task with ``cpus_per_trial`` CPUs (and ``gpus_per_trial`` GPUs): a local Ray runs as
+many trials at once as the cores allow; given the ``address`` of a running Ray cluster, the same grid
+spreads over it (each node needs this package installed, nothing else: the recipes travel with the trials).
+
+Results come home from any node. A trial works in a scratch folder of the node that runs it, and its
+outputs reach the experiment's storage (:mod:`gitsr.experiments.storage`, ``pyarrow.fs``): the driver's
+folder ``<root>/<name>`` by default (a node that does not see it writes through the driver's node), or
+``storage`` (a URI, ``s3://bucket/path``, or a folder every node shares). While it trains, each new
+``last.ckpt`` (every ``checkpoint_every`` episodes) is copied to ``trials/<trial>/resume/``; an attempt
+cut short (a failure, a lost node, an interrupted run) is retried ``max_retries`` times, and a retry, on
+whichever node, resumes from there. Only a finished attempt's outputs are written to the trial's folder
+(what was there before, but ``resume/``, is removed first), ``done.json`` last, so a trial's partial
+outputs never mix with a retry's. A trial that finished is skipped on re-run only if it ran the same
+configuration (recipe file contents, seed, overrides, evaluation settings); a changed configuration is
+refused, naming the trials and what changed.
 
 Every trial's ``gitsr fit`` arguments are parsed by ``gitsr fit``'s own parser, and every evaluation's env
 arguments checked against the env class, before anything trains or Ray starts. One run at a time writes an
-experiment folder: a second run of it is refused while the first holds ``<folder>/.lock``.
+experiment: a second run of it from the same machine is refused while the first holds ``<root>/<name>/.lock``.
 
-Layout of ``<root>/<name>/``::
+Layout of the storage folder (``<root>/<name>/`` or ``<storage>/<name>/``)::
 
-    .lock                           held (flock) by the run writing the folder; holds its PID
     experiment.yaml                 the config as run
     summary.json                    every trial's status
-    trials/<recipe>-seed<k>/        trial.yaml, fit.log, checkpoints/, csv/ (metrics.csv),
+    trials/<recipe>-seed<k>/        trial.yaml, recipe.yaml, fit.log, checkpoints/, csv/ (metrics.csv),
                                     wandb/ (its own offline W&B run), eval.json, done.json
+    trials/<recipe>-seed<k>/resume/ while it trains: last.ckpt, metrics.csv, fit.log, meta.json
     reference/<policy>.json         the random and SUMO-native policies on the same seeds
 """
 
 from __future__ import annotations
 
+import csv
 import fcntl
 import functools
 import hashlib
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import yaml
 
 from gitsr import recipes
+from gitsr.experiments.storage import Storage, StorageSpec, is_uri
 
-__all__ = ["ExperimentConfig", "Trial", "run_experiment", "evaluation_env", "check_trials", "experiment_lock",
-           "RECIPES_DIR"]
+__all__ = ["ExperimentConfig", "Trial", "run_experiment", "evaluation_env", "check_trials", "check_resources",
+           "experiment_lock", "storage_spec", "RECIPES_DIR"]
 
 RECIPES_DIR = recipes.FOLDER
 CONFIGS_DIR = Path(__file__).resolve().parent / "configs"  # the shipped experiments: paper, reduced, smoke
@@ -69,10 +80,18 @@ class ExperimentConfig:
         references: reference policies to evaluate (``random``, ``sumo``, ``keep``), on the task
             the overrides give the trials (``data.env_id``, ``data.env_kwargs`` or ``data.env_kwargs.<key>``)
             and ``eval_env_kwargs``: the env of :func:`evaluation_env`, which the trials are evaluated on too.
-        root: where experiment folders go (default ``runs/experiments``).
+        root: where experiment folders go (default ``runs/experiments``), on the machine that runs
+            ``gitsr experiment``.
+        storage: where the results go instead: a URI ``pyarrow.fs`` opens (``s3://bucket/path``,
+            ``gs://bucket/path``, ``hdfs://...``) or a folder; the experiment is ``<storage>/<name>``
+            (default ``None``: ``<root>/<name>``; the lock stays there).
         address: a running Ray cluster's address; ``None`` starts a local Ray.
         cpus_per_trial: CPUs (and torch threads) per trial.
-        max_retries: retries of a failed trial.
+        gpus_per_trial: GPUs per trial, fractional to share one (``0.5``: two trials a GPU); the trial's
+            ``gitsr fit`` sees only the GPUs Ray gave it (``CUDA_VISIBLE_DEVICES``), which
+            ``accelerator: auto`` then uses (default ``0``: none, and none visible).
+        checkpoint_every: training episodes between the ``last.ckpt`` a retry resumes from (default ``10``).
+        max_retries: retries of a failed trial (a lost node's trials are retried as often).
     """
 
     name: str
@@ -84,8 +103,11 @@ class ExperimentConfig:
     eval_env_kwargs: dict[str, Any] = field(default_factory=dict)
     references: list[str] = field(default_factory=lambda: ["random", "sumo", "keep"])
     root: str = "runs/experiments"
+    storage: str | None = None
     address: str | None = None
     cpus_per_trial: int = 1
+    gpus_per_trial: float = 0.0
+    checkpoint_every: int = 10
     max_retries: int = 1
 
     @classmethod
@@ -139,7 +161,17 @@ class ExperimentConfig:
 
     @property
     def folder(self) -> Path:
+        """The local folder: the experiment's results unless ``storage`` is given, and its lock."""
         return Path(self.root) / self.name
+
+    @property
+    def location(self) -> str:
+        """Where the results are: ``<storage>/<name>`` (a URI or a path), else the local folder (absolute)."""
+        if self.storage is None:
+            return str(self.folder.resolve())
+        if is_uri(self.storage):
+            return f"{self.storage.rstrip('/')}/{self.name}"
+        return str((Path(self.storage) / self.name).resolve())
 
 
 def is_folder_name(name: Any) -> bool:
@@ -163,8 +195,12 @@ def _check_types(path, data: dict) -> None:
         "eval_env_kwargs": (lambda v: isinstance(v, dict), "a mapping of env arguments"),
         "references": (lambda v: isinstance(v, list) and all(isinstance(r, str) for r in v), "a list of names"),
         "root": (lambda v: isinstance(v, str) and v, "a folder"),
+        "storage": (lambda v: v is None or (isinstance(v, str) and v), "a URI (s3://bucket/path) or a folder"),
         "address": (lambda v: v is None or isinstance(v, str), "a Ray address"),
         "cpus_per_trial": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
+        "gpus_per_trial": (lambda v: isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v
+                           and (v <= 1 or float(v).is_integer()), "a number >= 0 (a fraction of one GPU, or whole GPUs)"),
+        "checkpoint_every": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
         "max_retries": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
     }
     for key, value in data.items():
@@ -186,11 +222,13 @@ class Trial:
 def trial_fingerprint(cfg: ExperimentConfig, trial: Trial) -> dict:
     """What decides a trial's result: a finished trial is reused only if this is unchanged."""
     recipe = cfg.recipe_path(trial.recipe)
-    return {"recipe": str(recipe), "recipe_sha256": hashlib.sha256(recipe.read_bytes()).hexdigest(),
-            "seed": trial.seed, "overrides": {str(k): v for k, v in cfg.overrides.items()},
-            "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
-            # only when set: the fingerprints of trials run before the key existed stay valid
-            **({"eval_env_kwargs": cfg.eval_env_kwargs} if cfg.eval_env_kwargs else {})}
+    fingerprint = {"recipe": str(recipe), "recipe_sha256": hashlib.sha256(recipe.read_bytes()).hexdigest(),
+                   "seed": trial.seed, "overrides": {str(k): v for k, v in cfg.overrides.items()},
+                   "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
+                   # only when set: the fingerprints of trials run before the key existed stay valid
+                   **({"eval_env_kwargs": cfg.eval_env_kwargs} if cfg.eval_env_kwargs else {})}
+    # as done.json and resume/meta.json hold it (JSON: a tuple is a list, a date a string), so that it compares
+    return json.loads(json.dumps(fingerprint, default=str))
 
 
 def _changes(before: dict | None, now: dict) -> list[str]:
@@ -225,14 +263,16 @@ def _override_args(overrides: dict[str, Any]) -> list[str]:
     return [f"--{k}={_cli_value(v)}" for k, v in overrides.items()]
 
 
-def _fit_args(cfg: ExperimentConfig, trial: Trial, folder: Path, trial_config: str) -> list[str]:
+def _fit_args(cfg: ExperimentConfig, trial: Trial, folder: Path, trial_config: str,
+              recipe: Path | None = None) -> list[str]:
     """A trial's ``gitsr fit`` arguments (after ``fit``) but the overrides; ``trial_config`` is its ``trial.yaml``
-    (a path, or the YAML text itself)."""
-    return ["--config", str(cfg.recipe_path(trial.recipe)), "--config", trial_config,
+    (a path, or the YAML text itself); ``recipe`` the recipe file (default: the trial's recipe on this machine)."""
+    return ["--config", str(recipe or cfg.recipe_path(trial.recipe)), "--config", trial_config,
             f"--seed_everything={trial.seed}", f"--data.seed={trial.seed}", f"--torch_threads={cfg.cpus_per_trial}",
             # appended on the command line, so that a recipe's own callbacks (e.g. InitFromCheckpoint) stay
             "--trainer.callbacks+=gitsr.rl.checkpoint.EpisodeCheckpoint",
-            f"--trainer.callbacks.dirpath={folder / 'checkpoints'}"]
+            f"--trainer.callbacks.dirpath={folder / 'checkpoints'}",
+            f"--trainer.callbacks.every_n_episodes={cfg.checkpoint_every}"]
 
 
 def _trial_folder(cfg: ExperimentConfig, trial: Trial) -> Path:
@@ -295,48 +335,256 @@ def _evaluate(cfg: ExperimentConfig, who: list[str], out: Path, what: str, env: 
     who = [*who, *_env_args(cfg)]
     proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", *who, "--episodes", str(cfg.eval_episodes),
                            "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(out)],
-                          capture_output=True, text=True, env=env, cwd=out.parent.parent)  # never a folder holding gitsr/
+                          capture_output=True, text=True, env=env, cwd=out.parent.parent,  # never a folder holding gitsr/
+                          preexec_fn=_die_with_parent())
     if proc.returncode != 0:
         raise RuntimeError(f"{what}: evaluation failed:\n{proc.stderr[-2000:]}")
 
 
-def run_trial(cfg: ExperimentConfig, trial: Trial) -> dict:
-    """Train and evaluate one trial in subprocesses; raise on failure (Ray retries).
+def _die_with_parent() -> Callable[[], None] | None:
+    """A ``preexec_fn`` for a trial's child process: it is killed when the Ray worker that started it dies (a lost
+    node, a cancelled task) instead of training on as an orphan (Linux ``PR_SET_PDEATHSIG``; elsewhere ``None``).
+    ``prctl`` is looked up here, in the parent; the child only calls it, then checks that its parent is still
+    the one that started it (it may have died before the call)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
 
-    Each attempt starts from an empty trial folder: an interrupted or failed attempt's
-    checkpoints, logs and evaluation never mix with this one's.
+    prctl, parent = ctypes.CDLL(None, use_errno=True).prctl, os.getpid()
+
+    def preexec() -> None:
+        prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+        if os.getppid() != parent:
+            os._exit(1)
+
+    return preexec
+
+
+SCRATCH_PREFIX = "gitsr-scratch-"
+
+
+@contextmanager
+def scratch_folder(label: str) -> Iterator[Path]:
+    """A temporary folder of this node for one attempt, removed after it. Its name holds this process's PID: the
+    folders of processes that died without removing theirs (a killed node's worker, a search sample Tune
+    stopped) are removed here first, so that a node's disk does not fill with dead trials' checkpoints."""
+    from gitsr.rl.checkpoint import _alive
+
+    base = Path(tempfile.gettempdir())
+    for old in base.glob(f"{SCRATCH_PREFIX}*"):
+        pid = old.name[len(SCRATCH_PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-{label}-") as folder:
+        yield Path(folder)
+
+
+def _node() -> str:
+    """This node, as Ray names it (its ID), or the host name outside Ray."""
+    try:
+        import ray
+
+        if ray.is_initialized():
+            return ray.get_runtime_context().get_node_id()
+    except Exception:  # noqa: BLE001 - only a label
+        pass
+    return socket.gethostname()
+
+
+def _device_env(cfg: ExperimentConfig) -> dict[str, str]:
+    """The trial's view of the GPUs: exactly the ones Ray assigned it (none: none visible, so that a CPU trial
+    on a GPU node does not take a GPU another trial was given)."""
+    try:
+        import ray
+
+        ids = [str(i) for i in ray.get_gpu_ids()] if ray.is_initialized() else []
+    except Exception:  # noqa: BLE001 - outside a Ray task
+        ids = []
+    return {"CUDA_VISIBLE_DEVICES": ",".join(ids), "OMP_NUM_THREADS": str(cfg.cpus_per_trial)}
+
+
+def _read_csv(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    keys = sorted(set().union(*rows)) if rows else []
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _up_to_epoch(rows: list[dict], epoch: int) -> list[dict]:
+    """The rows logged in episodes ``<= epoch`` (those a checkpoint of that episode holds)."""
+    def ep(row: dict) -> float:
+        try:
+            return float(row.get("epoch") or 0)
+        except ValueError:
+            return 0.0
+    return [r for r in rows if ep(r) <= epoch]
+
+
+class _Attempt:
+    """One attempt at a trial, in a scratch folder of this node; its resume checkpoints and, once it finished,
+    its outputs go to the storage's ``trials/<name>/``."""
+
+    POLL_S = 2.0  # how often a new last.ckpt is looked for: a stat call
+
+    def __init__(self, store: Storage, name: str, fingerprint: dict, folder: Path) -> None:
+        self.store, self.rel, self.fingerprint, self.folder = store, f"trials/{name}", fingerprint, folder
+        self.last = folder / "checkpoints" / "last.ckpt"
+        self.prior = folder / ".metrics-before-resume.csv"  # the rows of the attempts this one resumes
+        self.metrics = folder / "csv" / "version_0" / "metrics.csv"
+        self.log = folder / "fit.log"
+        self.seen: tuple | None = None
+
+    def restore(self) -> int | None:
+        """The episode a resume checkpoint in storage ends at (downloaded to ``last.ckpt``), or ``None``; the
+        earlier attempts' metrics and log are taken over. A resume folder of another configuration is removed."""
+        from gitsr.rl.checkpoint import NotACheckpointError, load_checkpoint
+
+        meta = self.store.read_json(f"{self.rel}/resume/meta.json")
+        data = self.store.read_bytes(f"{self.rel}/resume/last.ckpt") if isinstance(meta, dict) else None
+        if not isinstance(meta, dict) or meta.get("config") != self.fingerprint or data is None:
+            self.store.delete(f"{self.rel}/resume")  # none, or another configuration's: never resumed from
+            return None
+        self.last.parent.mkdir(parents=True, exist_ok=True)
+        self.last.write_bytes(data)
+        try:
+            epoch = int(load_checkpoint(self.last)["epoch"])
+        except (NotACheckpointError, KeyError, TypeError, ValueError):
+            self.last.unlink()
+            self.store.delete(f"{self.rel}/resume")
+            return None
+        rows = self.store.read_bytes(f"{self.rel}/resume/metrics.csv")
+        if rows is not None:
+            self.prior.write_bytes(rows)
+            _write_csv(self.prior, _up_to_epoch(_read_csv(self.prior), epoch))
+        before = self.store.read_bytes(f"{self.rel}/resume/fit.log") or b""
+        self.log.write_bytes(before + f"[gitsr experiment] resuming from the checkpoint of episode {epoch + 1}\n"
+                                      .encode())
+        self.seen = self._stamp()  # not uploaded again
+        return epoch
+
+    def _stamp(self) -> tuple | None:
+        try:
+            st = self.last.stat()
+        except FileNotFoundError:
+            return None
+        return st.st_mtime_ns, st.st_size
+
+    def merged_metrics(self) -> list[dict]:
+        return _read_csv(self.prior) + _read_csv(self.metrics)
+
+    def sync(self) -> None:
+        """Copy ``last.ckpt`` to ``resume/`` if it changed (it is replaced atomically: a read gets one whole file),
+        with the metrics and log so far. ``meta.json``, which says whose checkpoint it is, is written last: a
+        retry resumes only from a checkpoint of this configuration."""
+        stamp = self._stamp()
+        if stamp is None or stamp == self.seen:
+            return
+        data = self.last.read_bytes()
+        staged = self.folder / ".metrics-snapshot.csv"
+        _write_csv(staged, self.merged_metrics())  # rows past the checkpoint's episode are dropped on restore
+        self.store.upload(staged, f"{self.rel}/resume/metrics.csv")
+        if self.log.is_file():
+            self.store.upload(self.log, f"{self.rel}/resume/fit.log")
+        self.store.write_bytes(f"{self.rel}/resume/last.ckpt", data)
+        self.store.write_text(f"{self.rel}/resume/meta.json", json.dumps({"config": self.fingerprint, "node": _node()}))
+        self.seen = stamp
+
+    def run(self, args: list[str], env: dict) -> int:
+        """``gitsr fit`` in a child process, syncing resume checkpoints until it ends. A sync that fails (the
+        storage briefly unreachable) is noted in the log and tried again at the next poll: only the outputs of
+        a finished attempt must reach the storage."""
+        with open(self.log, "a") as log:
+            proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, cwd=self.folder.parent, env=env,
+                                    preexec_fn=_die_with_parent())
+            try:
+                while proc.poll() is None:
+                    time.sleep(self.POLL_S)
+                    try:
+                        self.sync()
+                    except Exception as exc:  # noqa: BLE001 - any storage error: the next poll tries again
+                        log.write(f"[gitsr experiment] the resume checkpoint did not reach the storage "
+                                  f"({_one_line(exc, 300)}); trying again\n")
+                        log.flush()
+            finally:
+                if proc.poll() is None:  # this task was cancelled: no orphan trains on
+                    proc.kill()
+                    proc.wait()
+        return proc.returncode
+
+    def publish(self, done: dict) -> None:
+        """The finished attempt's outputs into ``trials/<name>/``: what was there is removed first, ``done.json``
+        is written last (a trial is finished only with it), and ``resume/`` goes once it is."""
+        if self.prior.is_file():  # one metrics file for the whole trial, the resumed episodes included
+            _write_csv(self.metrics, self.merged_metrics())
+        for stray in (self.prior, self.folder / ".metrics-snapshot.csv"):
+            stray.unlink(missing_ok=True)
+        for link in [p for p in self.folder.rglob("*") if p.is_symlink()]:  # W&B's latest-run: a second copy
+            link.unlink()
+        for entry in self.store.listdir(self.rel):
+            if entry != "resume":
+                self.store.delete(f"{self.rel}/{entry}")
+        self.store.upload(self.folder, self.rel)
+        self.store.write_text(f"{self.rel}/done.json", json.dumps(done))
+        self.store.delete(f"{self.rel}/resume")
+
+
+def run_trial(cfg: ExperimentConfig, trial: Trial, spec: StorageSpec, recipe_text: str, fingerprint: dict) -> dict:
+    """Train and evaluate one trial in subprocesses on this node; its outputs go to the storage; raise on failure
+    (Ray retries).
+
+    The recipe travels as text (``recipe.yaml``), so that no node needs the driver's files. An attempt resumes
+    from the last resume checkpoint in storage of the same configuration (``fingerprint``); its outputs reach
+    the trial's folder only once it finished (:meth:`_Attempt.publish`). A retry of a trial that finished (its
+    result lost with its node) returns that result.
     """
-    folder = _trial_folder(cfg, trial)
-    if folder.exists():
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True)
-    (folder / "trial.yaml").write_text(yaml.safe_dump(_trial_config(folder, trial)))
-    args = [sys.executable, "-m", "gitsr.cli", "fit", *_fit_args(cfg, trial, folder, str(folder / "trial.yaml")),
-            *_override_args(cfg.overrides)]
-    env = {**os.environ, "OMP_NUM_THREADS": str(cfg.cpus_per_trial)}
+    store = spec.open()
+    done = store.read_json(f"trials/{trial.name}/done.json")
+    if isinstance(done, dict) and done.get("config") == fingerprint:
+        return done
     start = time.time()
-    with open(folder / "fit.log", "w") as log:
-        # cwd is the trials/ folder: python -m puts the cwd on sys.path, and a trial folder holds a
-        # "gitsr/" run folder (W&B project) that would shadow the package on a retry
-        proc = subprocess.run(args, stdout=log, stderr=subprocess.STDOUT, cwd=folder.parent, env=env)
-    if proc.returncode != 0:
-        tail = (folder / "fit.log").read_text()[-2000:]
-        raise RuntimeError(f"trial {trial.name}: gitsr fit exited with {proc.returncode}:\n{tail}")
-    last = folder / "checkpoints" / "last.ckpt"
-    if not last.is_file():
-        raise RuntimeError(f"trial {trial.name}: gitsr fit exited 0 but wrote no {last}")
-    _evaluate(cfg, ["--checkpoint", str(last)], folder / "eval.json", f"trial {trial.name}", env=env)
-    done = {"trial": trial.name, "recipe": trial.recipe, "seed": trial.seed, "seconds": time.time() - start,
-            "config": trial_fingerprint(cfg, trial)}
-    (folder / "done.json").write_text(json.dumps(done))
+    with scratch_folder(trial.name) as scratch:
+        folder = scratch / trial.name  # cwd is its parent: see _Attempt.run
+        folder.mkdir()
+        attempt = _Attempt(store, trial.name, fingerprint, folder)
+        resumed = attempt.restore()
+        (folder / "recipe.yaml").write_text(recipe_text)
+        (folder / "trial.yaml").write_text(yaml.safe_dump(_trial_config(folder, trial)))
+        args = [sys.executable, "-m", "gitsr.cli", "fit",
+                *_fit_args(cfg, trial, folder, str(folder / "trial.yaml"), recipe=folder / "recipe.yaml"),
+                *_override_args(cfg.overrides), *([f"--ckpt_path={attempt.last}"] if resumed is not None else [])]
+        env = {**os.environ, **_device_env(cfg)}
+        code = attempt.run(args, env)
+        if code != 0:
+            tail = attempt.log.read_text()[-2000:]
+            raise RuntimeError(f"trial {trial.name}: gitsr fit exited with {code}:\n{tail}")
+        if not attempt.last.is_file():
+            raise RuntimeError(f"trial {trial.name}: gitsr fit exited 0 but wrote no {attempt.last.name}")
+        attempt.sync()  # the final checkpoint, should the evaluation fail
+        _evaluate(cfg, ["--checkpoint", str(attempt.last)], folder / "eval.json", f"trial {trial.name}", env=env)
+        done = {"trial": trial.name, "recipe": trial.recipe, "seed": trial.seed, "seconds": time.time() - start,
+                "node": _node(), "resumed_from_episode": None if resumed is None else resumed + 1,
+                "gpus": env["CUDA_VISIBLE_DEVICES"], "storage": store.via, "config": fingerprint}
+        attempt.publish(done)
     return done
 
 
-def run_reference(cfg: ExperimentConfig, policy: str) -> dict:
-    out = (cfg.folder / "reference" / f"{policy}.json").resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # on the trials' task: _evaluate adds the env of evaluation_env, as for the trials
-    _evaluate(cfg, ["--policy", policy], out, f"reference {policy}")
+def run_reference(cfg: ExperimentConfig, policy: str, spec: StorageSpec) -> dict:
+    store = spec.open()
+    with scratch_folder(policy) as scratch:
+        out = scratch / "reference" / f"{policy}.json"
+        out.parent.mkdir()
+        # on the trials' task: _evaluate adds the env of evaluation_env, as for the trials
+        _evaluate(cfg, ["--policy", policy], out, f"reference {policy}", env={**os.environ, **_device_env(cfg)})
+        store.upload(out, f"reference/{policy}.json")
     return {"reference": policy}
 
 
@@ -480,7 +728,7 @@ def run_experiment(cfg: ExperimentConfig) -> dict:
         except BaseException:
             # this run, holding the lock, was refused before it wrote anything (a bad override, say): leave no
             # folder holding only the lock
-            if not existed and [p.name for p in cfg.folder.iterdir()] == [".lock"]:
+            if not existed and {p.name for p in cfg.folder.iterdir()} <= {".lock", ".storage-token"}:
                 shutil.rmtree(cfg.folder, ignore_errors=True)
             raise
 
@@ -490,19 +738,17 @@ def _run_locked(cfg: ExperimentConfig) -> dict:
 
     from gitsr.envs import ENV_ID
 
+    check_client_storage(cfg.address, cfg.storage)
+    store = Storage.open(cfg.location)  # the driver's view: a local folder or the URI
     trials = [Trial(str(r), int(s)) for r in cfg.recipes for s in cfg.seeds]
     status: dict[str, dict] = {}
     todo, changed = [], []
     for t in trials:
-        done = cfg.folder / "trials" / t.name / "done.json"
-        if not done.is_file():
+        done = store.read_json(f"trials/{t.name}/done.json")
+        if not isinstance(done, dict):
             todo.append(t)
             continue
-        try:
-            before = json.loads(done.read_text()).get("config")
-        except (OSError, ValueError, AttributeError):
-            before = None
-        diff = _changes(before, trial_fingerprint(cfg, t))
+        diff = _changes(done.get("config"), trial_fingerprint(cfg, t))
         if diff:
             changed.append(f"{t.name} ({'; '.join(diff)})")
         else:
@@ -510,11 +756,7 @@ def _run_locked(cfg: ExperimentConfig) -> dict:
     refs = []
     env_id, env_kwargs = evaluation_env(cfg)
     for p in cfg.references:
-        out = cfg.folder / "reference" / f"{p}.json"
-        try:
-            ran = json.loads(out.read_text()) if out.is_file() else None
-        except (OSError, ValueError):
-            ran = None
+        ran = store.read_json(f"reference/{p}.json")
         if not isinstance(ran, dict):
             refs.append(p)
         elif (ran.get("episodes"), ran.get("seed")) != (cfg.eval_episodes, cfg.eval_seed):
@@ -524,13 +766,13 @@ def _run_locked(cfg: ExperimentConfig) -> dict:
         elif {k: v for k, v in (ran.get("env_kwargs") or {}).items() if k != "cav_control"} != env_kwargs:
             changed.append(f"reference/{p} (evaluated with env arguments {ran.get('env_kwargs')})")
     if changed:
-        raise ValueError(f"{cfg.folder} holds results of another configuration: {', '.join(changed)}. Give the "
+        raise ValueError(f"{store.where} holds results of another configuration: {', '.join(changed)}. Give the "
                          "experiment a new name, or delete those folders to re-run them")
     if todo or refs:  # what would fail only in a trial, or after Ray started, fails here
         check_trials(cfg, todo, references=bool(refs))
         if cfg.address and not ray.is_initialized():
             _check_address(cfg.address)
-    (cfg.folder / "experiment.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
+    store.write_text("experiment.yaml", yaml.safe_dump(asdict(cfg), sort_keys=False))
     if todo or refs:
         started = not ray.is_initialized()
         if started and cfg.address:
@@ -540,22 +782,83 @@ def _run_locked(cfg: ExperimentConfig) -> dict:
                 raise RuntimeError(f"cannot join the Ray cluster at {cfg.address}: {_one_line(exc, 300)}") from None
         elif started:
             ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
-        options = {"num_cpus": cfg.cpus_per_trial, "max_retries": cfg.max_retries, "retry_exceptions": True}
-        trial_task = ray.remote(run_trial).options(**options)
-        ref_task = ray.remote(run_reference).options(**options)
-        pending = {trial_task.remote(cfg, t): t.name for t in todo}
-        pending.update({ref_task.remote(cfg, p): f"reference/{p}" for p in refs})
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            name = pending.pop(ready[0])
-            try:
-                ray.get(ready[0])
-                status[name] = {"status": "finished"}
-            except Exception as exc:  # reported; the other trials go on
-                status[name] = failure(exc)
-            print(f"[gitsr experiment] {name}: {status[name]['status']}", flush=True)
-        if started:
-            ray.shutdown()
-    summary = {"experiment": cfg.name, "folder": str(cfg.folder), "trials": status}
-    (cfg.folder / "summary.json").write_text(json.dumps(summary, indent=2))
+        try:
+            status.update(_run_tasks(cfg, todo, refs))
+        finally:
+            if started:
+                ray.shutdown()
+    summary = {"experiment": cfg.name, "folder": store.where, "trials": status}
+    store.write_text("summary.json", json.dumps(summary, indent=2))
     return summary
+
+
+def check_resources(cpus: float, gpus: float) -> None:
+    """Refuse, before any trial is queued, what no node of the Ray cluster can run: a trial needing more CPUs or
+    GPUs than any one node has would wait forever."""
+    import ray
+
+    nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+    if any(r.get("CPU", 0) >= cpus and r.get("GPU", 0) >= gpus for r in nodes):
+        return
+    have = "; ".join(f"{r.get('CPU', 0):g} CPUs, {r.get('GPU', 0):g} GPUs" for r in nodes) or "no node"
+    want = f"{cpus:g} CPUs" + (f" and {gpus:g} GPUs" if gpus else "")
+    hint = " (this machine has no GPU Ray can see)" if gpus and not any(r.get("GPU", 0) for r in nodes) else ""
+    raise RuntimeError(f"no node of the Ray cluster has {want} for a trial{hint}: the nodes have {have}. "
+                       "Lower cpus_per_trial / gpus_per_trial or add such a node")
+
+
+def check_client_storage(address: str | None, storage: str | None) -> None:
+    """A Ray client (``ray://``) runs the driver off the cluster: its folder is on no node, so the results need a
+    storage the nodes reach themselves."""
+    if address and address.startswith("ray://") and storage is None:
+        raise ValueError(f"with a Ray client ({address}) no node can reach this machine's folder: give a storage "
+                         "every node reaches (storage: s3://bucket/path, or a folder all nodes and this machine "
+                         "mount), or run on a node of the cluster (ray job submit)")
+
+
+def storage_spec(location: str) -> StorageSpec:
+    """The experiment's storage as trials on any node open it: a URI as it is; a local folder with its token and,
+    for nodes that do not see it, a :class:`~gitsr.experiments.storage.DriverFolder` on the driver's node (none for
+    a Ray client, whose folder is on no node: a node that does not see the folder then fails, naming it)."""
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    from gitsr.experiments.storage import DriverFolder
+
+    if is_uri(location):
+        return StorageSpec.for_driver(location)
+    if ray.util.client.ray.is_connected():
+        return StorageSpec.for_driver(location)
+    here = ray.get_runtime_context().get_node_id()
+    server = ray.remote(DriverFolder).options(
+        num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)).remote(location)
+    return StorageSpec.for_driver(location, server)
+
+
+def _run_tasks(cfg: ExperimentConfig, todo: list[Trial], refs: list[str]) -> dict[str, dict]:
+    """Every trial and reference as a Ray task; their statuses, as each ends."""
+    import ray
+
+    check_resources(cfg.cpus_per_trial, cfg.gpus_per_trial if todo else 0)  # references use no GPU
+    spec = storage_spec(cfg.location)
+    # max_retries: a task whose node was lost is retried too (a system failure), and resumes from storage
+    options = {"num_cpus": cfg.cpus_per_trial, "num_gpus": cfg.gpus_per_trial, "max_retries": cfg.max_retries,
+               "retry_exceptions": True}
+    trial_task = ray.remote(run_trial).options(**options)
+    ref_task = ray.remote(run_reference).options(**{**options, "num_gpus": 0})  # references never use a GPU
+    pending = {trial_task.remote(cfg, t, spec, cfg.recipe_path(t.recipe).read_text(), trial_fingerprint(cfg, t)):
+               t.name for t in todo}
+    pending.update({ref_task.remote(cfg, p, spec): f"reference/{p}" for p in refs})
+    status: dict[str, dict] = {}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        name = pending.pop(ready[0])
+        try:
+            result = ray.get(ready[0])
+            status[name] = {"status": "finished", **({"node": result["node"]} if "node" in result else {}),
+                            **({"resumed_from_episode": result["resumed_from_episode"]}
+                               if result.get("resumed_from_episode") else {})}
+        except Exception as exc:  # reported; the other trials go on
+            status[name] = failure(exc)
+        print(f"[gitsr experiment] {name}: {status[name]['status']}", flush=True)
+    return status

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from typing import Any
@@ -44,13 +45,17 @@ class Validation(L.Callback):
         save_best: keep ``best.ckpt`` (default ``True``).
         env_kwargs: env arguments on top of the training env's (default none: the training env's own).
         dirpath: folder of ``best.ckpt`` (default: the run's ``checkpoints/``, where ``last.ckpt`` is).
+        log_file: also append each validation's means to this JSON-lines file, one line
+            ``{"episode": e, "val/success_rate": ..., ...}`` each time, flushed at once (what
+            ``gitsr tune`` reads while the run trains; default ``None``: none).
     """
 
     METRICS = ("success_rate", "collisions", "mean_speed", "return")
 
     def __init__(self, every_n_episodes: int = 50, episodes: int = 10, seed: int = VALIDATION_SEED,
                  monitor: str = "success_rate", mode: str = "max", save_best: bool = True,
-                 env_kwargs: dict[str, Any] | None = None, dirpath: str | None = None) -> None:
+                 env_kwargs: dict[str, Any] | None = None, dirpath: str | None = None,
+                 log_file: str | None = None) -> None:
         from gitsr.evaluation import check_seeds
 
         if every_n_episodes < 1 or episodes < 1:
@@ -76,6 +81,7 @@ class Validation(L.Callback):
             raise ValueError(f"Validation mode must be 'max' or 'min', got {mode!r}")
         self.every_n_episodes, self.episodes, self.seed = every_n_episodes, episodes, seed
         self.monitor, self.mode, self.save_best = monitor, mode, save_best
+        self.log_file = log_file
         self.env_kwargs, self.dirpath = dict(env_kwargs or {}), dirpath
         self.best = -math.inf if mode == "max" else math.inf  #: the best ``monitor`` value so far
         self.best_episode = 0  #: the training episodes done at that validation
@@ -136,6 +142,9 @@ class Validation(L.Callback):
             self.best, self.best_episode = value, done
             if self.save_best:
                 trainer.save_checkpoint(os.path.join(self._folder(trainer), "best.ckpt"), weights_only=False)
+        if self.log_file is not None:  # after best.ckpt: a reader of the line finds the checkpoint of it in place
+            with open(self.log_file, "a") as f:
+                f.write(json.dumps({"episode": done, **{f"val/{k}": v for k, v in self.last.items()}}) + "\n")
 
     def _folder(self, trainer) -> str:
         """``dirpath``, else where the run's ``last.ckpt`` goes."""

@@ -16,6 +16,7 @@ import yaml
 from gitsr.cli import main
 from gitsr.evaluation import METRICS
 from gitsr.experiments import ExperimentConfig, Trial, grid
+from gitsr.experiments.storage import StorageSpec
 
 OFFRAMP, MERGE = "gitsr/HighwayOffRamp-v0", "gitsr/HighwayMerge-v0"
 
@@ -64,17 +65,22 @@ def test_trials_and_references_are_evaluated_on_one_env(tmp_path, monkeypatch):
 
     def fake_run(args, **kwargs):  # no training, no SUMO: what each subprocess was asked to do
         calls.append(list(args))
-        if args[3] == "fit":
-            dirpath = next(a.split("=", 1)[1] for a in args if a.startswith("--trainer.callbacks.dirpath="))
-            Path(dirpath).mkdir(parents=True)
-            (Path(dirpath) / "last.ckpt").write_bytes(b"")
-        else:
-            Path(args[args.index("--output") + 1]).write_text("{}")
+        Path(args[args.index("--output") + 1]).write_text("{}")
         return subprocess.CompletedProcess(args, 0, "", "")
 
+    def fake_fit(self, args, env):  # gitsr fit, which run_trial watches while it runs
+        calls.append(list(args))
+        dirpath = next(a.split("=", 1)[1] for a in args if a.startswith("--trainer.callbacks.dirpath="))
+        Path(dirpath).mkdir(parents=True)
+        (Path(dirpath) / "last.ckpt").write_bytes(b"")
+        return 0
+
     monkeypatch.setattr(grid.subprocess, "run", fake_run)
-    grid.run_trial(cfg, Trial("madqn", 0))
-    grid.run_reference(cfg, "keep")
+    monkeypatch.setattr(grid._Attempt, "run", fake_fit)
+    spec = StorageSpec.for_driver(cfg.location)
+    trial = Trial("madqn", 0)
+    grid.run_trial(cfg, trial, spec, cfg.recipe_path("madqn").read_text(), grid.trial_fingerprint(cfg, trial))
+    grid.run_reference(cfg, "keep", spec)
     fit, trial_eval, reference_eval = calls
     assert "--model.tau=null" in fit and "--data.env_kwargs.n_hdvs=2" in fit  # null, not the string "None"
     env = ["--env", MERGE, "--env-kwargs", json.dumps({"n_hdvs": 2, "w_speed": 1.0})]
@@ -85,7 +91,7 @@ def test_trials_and_references_are_evaluated_on_one_env(tmp_path, monkeypatch):
 
 def test_a_reference_runs_with_the_dotted_env_overrides(tmp_path):
     cfg = ExperimentConfig.from_yaml(experiment_file(tmp_path, overrides={"data.env_kwargs.n_hdvs": 2}))
-    grid.run_reference(cfg, "keep")  # one real episode
+    grid.run_reference(cfg, "keep", StorageSpec.for_driver(cfg.location))  # one real episode
     ran = json.loads((cfg.folder / "reference" / "keep.json").read_text())
     assert ran["env_kwargs"] == {"n_hdvs": 2} and ran["episodes"] == 1
 

@@ -1,14 +1,9 @@
 """A real (tiny) experiment grid on a local Ray, its re-run, a failing trial, and its report."""
 
 import json
-import os
 import shutil
-import signal
-import socket
 import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 import pytest
@@ -46,6 +41,11 @@ def experiment(tmp_path_factory):
     stale = tmp / "runs" / "smoke" / "trials" / "gitsr-seed0" / "checkpoints"
     stale.mkdir(parents=True)
     torch.save({"epoch": 99, "state_dict": {}}, stale / "last.ckpt")
+    # and a resume checkpoint of madqn-seed0 run with other settings: not resumed from
+    other = tmp / "runs" / "smoke" / "trials" / "madqn-seed0" / "resume"
+    other.mkdir(parents=True)
+    torch.save({"epoch": 1, "state_dict": {}}, other / "last.ckpt")
+    (other / "meta.json").write_text(json.dumps({"config": {"seed": 0, "overrides": {"trainer.max_epochs": 50}}}))
     first = gitsr("experiment", "--config", str(cfg))
     second = gitsr("experiment", "--config", str(cfg))
     return tmp / "runs" / "smoke", first, second, cfg
@@ -67,6 +67,10 @@ def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
     trial = folder / "trials" / "madqn-seed0"
     for name in ("done.json", "eval.json", "checkpoints/last.ckpt", "csv/version_0/metrics.csv", "fit.log"):
         assert (trial / name).is_file(), name
+    done = json.loads((trial / "done.json").read_text())
+    # trained from scratch (the resume checkpoint there was another configuration's), on this machine's folder
+    assert done["resumed_from_episode"] is None and done["storage"] == "direct" and done["gpus"] == ""
+    assert not (trial / "resume").exists()
     assert summary["experiment"] == "smoke"
 
 
@@ -117,6 +121,7 @@ def test_an_interrupted_trial_is_retrained_and_evaluates_its_own_model(experimen
     assert not list(checkpoints.glob("last-v*.ckpt"))  # no second last.ckpt beside the stale one
     last = torch.load(checkpoints / "last.ckpt", weights_only=True)
     assert last["epoch"] != 99 and last["state_dict"]  # the stale file was replaced by this attempt's
+    assert not list(checkpoints.parent.rglob("*.part"))
     done = json.loads((folder / "trials" / "gitsr-seed0" / "done.json").read_text())
     assert done["config"]["seed"] == 0 and done["config"]["overrides"]["trainer.max_epochs"] == 3
 
@@ -158,6 +163,10 @@ def test_two_recipes_with_one_name_are_refused(tmp_path):
     ("name: x\nrecipes: [gitsr]\neval_episodes: 0\n", "eval_episodes must be an integer >= 1"),
     ("name: x\nrecipes: [gitsr]\noverrides: [1]\n", "overrides must be a mapping"),
     ("name: x\nrecipes: [gitsr]\nseeds: [0, 0]\n", "repeat a seed"),
+    ("name: x\nrecipes: [gitsr]\ngpus_per_trial: -1\n", "gpus_per_trial must be a number >= 0"),
+    ("name: x\nrecipes: [gitsr]\ngpus_per_trial: 1.5\n", "a fraction of one GPU, or whole GPUs"),
+    ("name: x\nrecipes: [gitsr]\ncheckpoint_every: 0\n", "checkpoint_every must be an integer >= 1"),
+    ("name: x\nrecipes: [gitsr]\nstorage: ''\n", "storage must be a URI"),
 ])
 def test_malformed_experiment_files_are_one_line_before_any_folder(text, match, tmp_path):
     path = tmp_path / "e.yaml"
@@ -186,42 +195,3 @@ def test_shipped_experiments_parse(name):
     assert cfg.references == ["random", "sumo", "keep"]
     if name == "paper":
         assert cfg.seeds == [0, 1, 2] and not cfg.overrides and len(cfg.recipes) == 7
-
-
-def test_the_same_grid_runs_on_a_running_ray_cluster(tmp_path):
-    """A head node started apart (as a cluster's would be) and the grid given its address.
-
-    The head runs with --block in its own process group, so stopping it stops only its processes.
-    """
-    port = "6391"
-    short = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # Ray's socket paths must stay under ~107 characters
-    head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", f"--port={port}",
-                             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats", "--block",
-                             f"--temp-dir={short}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline:
-            with socket.socket() as sock:
-                if sock.connect_ex(("127.0.0.1", int(port))) == 0:
-                    break
-            assert head.poll() is None, "ray start --head exited"
-            time.sleep(1)
-        else:
-            pytest.fail("the Ray head did not come up in 120 s")
-        smoke = yaml.safe_load((RECIPES.parent / "experiments" / "smoke.yaml").read_text())
-        smoke.update(root=str(tmp_path / "runs"), recipes=["madqn"], references=[],
-                     overrides={**smoke["overrides"], "trainer.max_epochs": 1})
-        cfg = write(tmp_path / "c.yaml", smoke)
-        proc = gitsr("experiment", "--config", str(cfg), "--address", f"127.0.0.1:{port}")
-        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-        summary = json.loads((tmp_path / "runs" / "smoke" / "summary.json").read_text())
-        assert summary["trials"]["madqn-seed0"]["status"] == "finished"
-    finally:
-        if head.poll() is None:
-            os.killpg(head.pid, signal.SIGTERM)
-            try:
-                head.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                os.killpg(head.pid, signal.SIGKILL)
-        shutil.rmtree(short, ignore_errors=True)

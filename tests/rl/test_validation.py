@@ -11,10 +11,14 @@ from tests.test_training import column, fit, gitsr, metrics
 
 def test_a_fit_validates_every_k_episodes_and_keeps_the_best(tmp_path):
     run = fit(tmp_path, "--trainer.callbacks+=gitsr.rl.Validation", "--trainer.callbacks.every_n_episodes=2",
-              "--trainer.callbacks.episodes=2", "--trainer.callbacks.monitor=return", episodes=3)
+              "--trainer.callbacks.episodes=2", "--trainer.callbacks.monitor=return",
+              f"--trainer.callbacks.log_file={tmp_path / 'val.jsonl'}", episodes=3)
     rows = metrics(run)
     values = column(rows, "val/return")
     assert len(values) == 2  # after episode 2 and after the last (3)
+    lines = [json.loads(line) for line in (tmp_path / "val.jsonl").read_text().splitlines()]
+    assert [line["episode"] for line in lines] == [2, 3]
+    assert [line["val/return"] for line in lines] == pytest.approx(values)
     for name in ("val/success_rate", "val/collisions", "val/mean_speed"):
         assert len(column(rows, name)) == 2
     best = run / "checkpoints" / "best.ckpt"
