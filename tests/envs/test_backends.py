@@ -105,12 +105,20 @@ def test_sync_vector_env_and_episode_statistics(tmp_path):
     envs = gym.vector.SyncVectorEnv(fns)
     try:
         envs.reset(seed=[0, 1])
+        envs.action_space.seed(0)
+        # each env's first episode, wherever it ends: one may end early (all CAVs gone) and autoreset meanwhile
+        ended, lengths = np.zeros(2, dtype=bool), np.zeros(2)
         for _ in range(SMALL["max_episode_steps"]):
             _, _, terminated, truncated, infos = envs.step(envs.action_space.sample())
-            if (terminated | truncated).all():
+            now = terminated | truncated
+            if now.any():
+                assert "episode" in infos and (infos["_episode"] == now).all()
+                first = now & ~ended
+                lengths[first] = infos["episode"]["l"][first]
+            ended |= now
+            if ended.all():
                 break
-        assert (terminated | truncated).all() and "episode" in infos
-        assert infos["_episode"].all() and (infos["episode"]["l"] > 0).all()
+        assert ended.all() and (lengths > 0).all(), (ended, lengths)
     finally:
         envs.close()
 
