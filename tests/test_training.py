@@ -118,6 +118,7 @@ def test_bad_config_is_named(tmp_path):
     ("--data.env_kwargs.exits=[]", "exits must give at least one off-ramp position"),
     ("--data.env_kwargs.n_hdvs=6", "set in_dim: 110 in the recipe"),  # a width given in the recipe must fit
     ("--data.buffer_size=10", "buffer_size (10) must hold at least one batch"),
+    ("--data.env_kwargs.w_route=5", "route_gamma (0.99) must be the learner's gamma (0.9)"),  # else not potential-based
 ])
 def test_bad_fit_arguments_are_one_line_and_leave_no_run_folder(arg, message, tmp_path):
     recipe = tmp_path.parent / f"{tmp_path.name}-madqn.yaml"  # madqn with its width written out (150: 14 vehicles)

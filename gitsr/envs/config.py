@@ -82,6 +82,15 @@ class TaskConfig:
         grid_cells: agent-centric grid columns, odd (default ``51``, cells of 2 m).
         w_speed: weight of ``R_speed`` (default ``3``).
         w_collision: weight of ``R_collision`` (default ``9``).
+        w_route: weight of ``R_route``, potential-based route shaping (Ng, Harada and Russell, 1999): each CAV's
+            ``route_gamma * Phi(s') - Phi(s)``, where ``Phi = -(lanes it still has to cross to its goal lane)
+            * clip(1 - d / route_horizon, 0, 1)``, ``d`` the distance left to where it must be in that lane
+            (its diverge; the end of the acceleration lane), and ``Phi = 0`` for a CAV not on the road. A
+            function of the state only, so with ``route_gamma`` equal to the learner's discount the optimal
+            policy is unchanged; it only pays for changing toward the goal lane early. Default ``0``: off,
+            the term is reported (``info["reward_route"]``) and not summed.
+        route_gamma: the discount of ``R_route`` (default ``0.99``): set it to the learner's ``gamma``.
+        route_horizon: metres before the goal over which the pressure of ``R_route`` grows (default ``200``).
         max_episode_steps: truncation limit in steps (default ``200``).
         cav_control: ``"agent"`` (default), or ``"sumo"``: SUMO drives the CAVs with its own models and
             actions are ignored (the SUMO-native reference policy).
@@ -128,6 +137,9 @@ class TaskConfig:
     grid_cells: int = number(51, low=3, high=2001, integer=True)
     w_speed: float = number(3.0)
     w_collision: float = number(9.0)
+    w_route: float = number(0.0)
+    route_gamma: float = number(0.99, low=0.0, high=1.0)
+    route_horizon: float = number(200.0, low=0.0, low_open=True)
     max_episode_steps: int = number(200, low=1, integer=True)
     cav_control: str = choice("agent", ("agent", "sumo"))
     cav_safety: str = choice("off", tuple(CAV_SAFETY_MODES))

@@ -319,6 +319,13 @@ class HighwayMergeEnv(SumoTask):
     def _arrival_outcome(self, i: int) -> int:
         return EXITED  # reached the road's end
 
+    def _route_need(self) -> tuple[np.ndarray, np.ndarray]:
+        # a ramp CAV in row 0 (the ramp, then the acceleration lane) has one lane to cross before the
+        # acceleration lane ends; on the main road, none
+        state, n = self._state, self.n_cavs
+        lanes = ((np.arange(n) < self.n_ramp_cavs) & (state.lane[:n] == 0)).astype(np.float64)
+        return lanes, self.network.accel_end - state.x[:n]
+
     def _cav_terms(self) -> dict[str, list[float]]:
         tracker = self.tracker
         return {"speed": rewards.speed(self._state, self.n_cavs), "collision": rewards.collision(tracker),

@@ -206,6 +206,15 @@ class HighwayOffRampEnv(SumoTask):
             return EXITED  # on its own ramp: done, off the road
         raise RuntimeError(f"{vid} is on lane {lane_id!r}, neither the main road nor its own ramp")
 
+    def _route_need(self) -> tuple[np.ndarray, np.ndarray]:
+        # lane 0 leads onto the ramps: the lanes to cross are the lane index, until the CAV's own diverge;
+        # past it in the main road nothing can be mended: the most lanes, at full pressure (a constant)
+        state, n = self._state, self.n_cavs
+        lanes = state.lane[:n].astype(np.float64)
+        dist = np.asarray(self._exit_x) - state.x[:n]
+        past = dist < 0
+        return np.where(past, self.network.n_lanes - 1, lanes), np.where(past, 0.0, dist)
+
     def _cav_terms(self) -> dict[str, list[float]]:
         state, n = self._state, self.n_cavs
         return {"speed": rewards.speed(state, n), "collision": rewards.collision(self.tracker),

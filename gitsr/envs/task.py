@@ -25,7 +25,7 @@ from gitsr.envs.masking import action_mask
 from gitsr.envs.network import VEHICLE_LENGTH
 from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
 from gitsr.envs.config import CAV_SAFETY_MODES, OWNED_SUMO_OPTIONS, TaskConfig
-from gitsr.envs.rewards import Reward
+from gitsr.envs.rewards import Reward, Term
 from gitsr.envs.sumo import Departure, open_session
 from gitsr.envs.tracker import ABSENT, DRIVING, EXITED, LEFT_END, CavStatus, CavTracker
 
@@ -139,6 +139,11 @@ class SumoTask(gym.Env):
         self._mask: np.ndarray | None = None  # the action mask of the current observation, where computed
         self._lane_cache: dict[str, tuple[Any, int, int]] = {}  # _lane_facts
         self.tracker = CavTracker(self.n_cavs)
+        # every task's route shaping (TaskConfig.w_route): reported always, summed only with a weight
+        w_route = self.config.w_route
+        self.reward = Reward([*self.reward.terms, Term("route")],
+                             {**self.reward.weights, **({"route": w_route} if w_route else {})})
+        self._potential = np.zeros(self.n_cavs)  # each CAV's route potential after the last step
         self._reset_task()  # so that load_scenario works before any reset too (the benchmarks' bare loops)
         self._needs_reset = True
 
@@ -219,6 +224,26 @@ class SumoTask(gym.Env):
     def _reaches_milestone(self, i: int, row: int) -> bool:
         """Whether CAV ``i``, due its milestone, reached it by being in observation row ``row`` now."""
         return False
+
+    def _route_need(self) -> tuple[np.ndarray, np.ndarray]:
+        """For each CAV ``(lanes it still has to cross to its goal lane, m left to where it must be in it)``,
+        ``(n_cavs,)`` each (read for CAVs on the road only): the route shaping's potential
+        (:meth:`route_potential`). Default none: no lane to cross."""
+        return np.zeros(self.n_cavs), np.full(self.n_cavs, np.inf)
+
+    def route_potential(self) -> np.ndarray:
+        """Each CAV's route potential ``Phi`` now, ``(n_cavs,)``: ``-lanes * clip(1 - d / route_horizon, 0, 1)`` on
+        the road (:meth:`_route_need`), 0 off it (not yet departed, or done)."""
+        lanes, dist = self._route_need()
+        weight = np.clip(1.0 - np.asarray(dist, np.float64) / self.config.route_horizon, 0.0, 1.0)
+        return np.where(self._state.present[:self.n_cavs], -np.asarray(lanes, np.float64) * weight, 0.0)
+
+    def _route_shaping(self) -> list[float]:
+        """``route_gamma * Phi(s') - Phi(s)`` for each CAV over the step just made (``R_route``)."""
+        now = self.route_potential()
+        shaped = self.config.route_gamma * now - self._potential
+        self._potential = now
+        return shaped.tolist()
 
     def _cav_terms(self) -> dict[str, list[float]]:
         """Each CAV's raw value of each of the task's reward terms in this step (:mod:`gitsr.envs.rewards`)."""
@@ -312,6 +337,7 @@ class SumoTask(gym.Env):
         else:
             raise RuntimeError("no CAV could enter the road within the departure window + 60 s")
         self._needs_reset = False
+        self._potential = self.route_potential()
         return self._observe(), {"cav_status": self._status.copy(), "time": sumo.simulation.getTime()}
 
     def draw_scenario(self, seed: int) -> tuple[list[str], list[Departure]]:
@@ -354,7 +380,8 @@ class SumoTask(gym.Env):
 
         tracker, state, n = self.tracker, self._state, self.n_cavs
         present = state.present[:n].tolist()
-        terms, reward, cav_reward = self.reward(self._cav_terms(), present, tracker.n_collisions)
+        raw = {**self._cav_terms(), "route": self._route_shaping()}
+        terms, reward, cav_reward = self.reward(raw, present, tracker.n_collisions)
         self._return += reward
         n_present = sum(present)
         self._speed_sum += terms["speed"] * self.network.v_max * n_present
@@ -364,7 +391,7 @@ class SumoTask(gym.Env):
         truncated = not terminated and self._t >= self.max_episode_steps
         info = {**{f"reward_{name}": value for name, value in terms.items()},
                 "collisions": tracker.n_collisions, "cav_status": tracker.status.copy(),
-                "time": sumo.simulation.getTime(), "cav_reward": cav_reward}
+                "time": sumo.simulation.getTime(), "cav_reward": cav_reward, "route_potential": self._potential.copy()}
         if shielded is not None:
             info["executed_action"], info["shield_replaced"] = shielded
         if terminated or truncated:

@@ -1,0 +1,72 @@
+"""Potential-based route shaping (TaskConfig.w_route): the potential on hand-built scenes of both tasks, and in a
+real episode the shaped reward is route_gamma * Phi(s') - Phi(s) per CAV, summing to the potentials' ends."""
+
+import numpy as np
+import pytest
+
+import gitsr
+from gitsr.envs import make
+from gitsr.envs.observation import VehicleState
+from gitsr.envs.tracker import DRIVING
+
+
+def scene(env, rows):
+    """rows: (slot, x, lane) of the CAVs on the road; the others are not."""
+    s = VehicleState.empty(env.n_vehicles)
+    for k, x, lane in rows:
+        s.present[k], s.x[k], s.lane[k] = True, x, lane
+    env._state = s
+    return env.route_potential()
+
+
+def test_the_off_ramp_potential_counts_the_lanes_to_lane_0_near_the_cavs_own_diverge(make_env):
+    env = make_env(cav_exits=[1, 1, 2, 1], route_horizon=200.0)  # exits at 250 and 370 m, 3 lanes
+    phi = scene(env, [(0, 150.0, 2), (1, 200.0, 0), (2, 100.0, 1)])
+    # CAV 0: 2 lanes, 100 m before 250 (half the horizon); CAV 1 in lane 0; CAV 2 is 270 m before 370, beyond
+    # the horizon; CAV 3 not on the road
+    assert phi.tolist() == [pytest.approx(-1.0), 0.0, 0.0, 0.0]
+    phi = scene(env, [(0, 260.0, 0), (2, 300.0, 1)])
+    # CAV 0 past its diverge, in lane 0 or not: nothing can be mended, the most lanes at full weight
+    assert phi.tolist() == [pytest.approx(-2.0), 0.0, pytest.approx(-(1 - 70 / 200)), 0.0]
+
+
+def test_the_merge_potential_is_one_lane_for_a_ramp_cav_still_in_the_acceleration_lane(make_merge_env):
+    env = make_merge_env(n_cavs=4, route_horizon=100.0)  # CAVs 0, 1 start on the ramp
+    end = env.network.accel_end
+    phi = scene(env, [(0, end - 25.0, 0), (1, end - 25.0, 1), (2, end - 25.0, 1)])
+    assert phi.tolist() == [pytest.approx(-0.75), 0.0, 0.0, 0.0]  # CAV 1 merged; CAV 2 is a main-road CAV
+
+
+@pytest.mark.parametrize("env_id", [gitsr.ENV_ID, gitsr.MERGE_ENV_ID])
+def test_the_shaped_reward_of_an_episode_is_the_potential_difference(env_id, tmp_path):
+    env = make(env_id, w_route=2.0, route_gamma=0.9, network_cache=tmp_path)
+    try:
+        env.reset(seed=3)
+        env.action_space.seed(0)
+        before, first, discounted, g, moved = env._potential.copy(), env._potential.copy(), 0.0, 1.0, False
+        while True:
+            _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+            phi = info["route_potential"]
+            shaped = 0.9 * phi - before
+            assert info["reward_route"] == pytest.approx(shaped.sum())
+            assert reward == pytest.approx(2.0 * shaped.sum() + sum(
+                w * info[f"reward_{t}"] for t, w in env.reward.weights.items() if t != "route"))
+            assert (phi[info["cav_status"] != DRIVING] == 0).all()  # only CAVs on the road have a potential
+            moved |= bool((phi != 0).any())
+            discounted += g * shaped.sum()
+            g *= 0.9
+            before = phi
+            if terminated or truncated:
+                break
+        assert moved, "no CAV ever had a lane to cross: the episode tested nothing"
+        assert discounted == pytest.approx(g * before.sum() - first.sum())  # it telescopes
+    finally:
+        env.close()
+
+
+def test_without_a_weight_the_term_is_reported_and_not_summed(make_env):
+    env = make_env()
+    env.reset(seed=0)
+    _, reward, *_, info = env.step(np.full(env.n_cavs, 4))
+    assert "reward_route" in info and "route" not in env.reward.weights
+    assert reward == pytest.approx(sum(w * info[f"reward_{t}"] for t, w in env.reward.weights.items()))
