@@ -82,6 +82,9 @@ class TaskConfig:
         grid_cells: agent-centric grid columns, odd (default ``51``, cells of 2 m).
         w_speed: weight of ``R_speed`` (default ``3``).
         w_collision: weight of ``R_collision`` (default ``9``).
+        w_success: weight of ``R_success``, the number of CAVs that succeeded in the step, by the task's own
+            success (the off-ramp: took its own ramp; the merge: reached the road's end), the same term in
+            every task (default ``0``: not part of the paper's reward, and then not in the sum at all).
         w_route: weight of ``R_route``, potential-based route shaping (Ng, Harada and Russell, 1999): each CAV's
             ``route_gamma * Phi(s') - Phi(s)``, where ``Phi = -(lanes it still has to cross to its goal lane)
             * clip(1 - d / route_horizon, 0, 1)``, ``d`` the distance left to where it must be in that lane
@@ -137,6 +140,7 @@ class TaskConfig:
     grid_cells: int = number(51, low=3, high=2001, integer=True)
     w_speed: float = number(3.0)
     w_collision: float = number(9.0)
+    w_success: float = number(0.0)
     w_route: float = number(0.0)
     route_gamma: float = number(0.99, low=0.0, high=1.0)
     route_horizon: float = number(200.0, low=0.0, low_open=True)
@@ -231,15 +235,12 @@ class OffRampConfig(TaskConfig):
         exits: diverge positions in m, at least one (default ``(250, 370)``).
         intention_length: ``L_I``, reward area before each exit in m (default ``50``).
         w_intention: ``w3``, weight of ``R_intention`` (default ``15``).
-        w_success: weight of ``R_success``, the number of CAVs that took their own ramp in the step
-            (default ``0``: not part of the paper's reward, and then not in the sum at all).
     """
 
     cav_exits: tuple[int, ...] | None = number(None, low=1, integer=True, each=True, optional=True)
     exits: tuple[float, ...] = number((250.0, 370.0), low=0.0, low_open=True, each=True)
     intention_length: float = number(50.0, low=0.0, low_open=True)
     w_intention: float = number(15.0)
-    w_success: float = number(0.0)
 
     task_name: ClassVar[str] = "HighwayOffRampEnv"
 

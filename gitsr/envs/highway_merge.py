@@ -179,7 +179,10 @@ class HighwayMergeEnv(SumoTask):
     places on the main road has no merge to make and is never paid one). Terms in
     ``info["reward_speed"]``, ``info["reward_collision"]``, ``info["reward_merge"]``; each CAV's
     own reward (its ``v / v_max``, minus its collisions, whether it merged in the step, with the
-    same weights) in ``info["cav_reward"]`` ``(n_cavs,)``.
+    same weights) in ``info["cav_reward"]`` ``(n_cavs,)``. Reported beside them, weighted only when
+    asked for: ``info["reward_success"]``, the CAVs that reached the road's end in the step
+    (``w_success``, default 0), and ``info["reward_route"]``, the route shaping (``w_route``, default 0;
+    see :class:`~gitsr.envs.config.TaskConfig`).
 
     **Start.** ``reset`` loads a fresh simulation seeded from the episode seed; every vehicle
     draws a departure time on the step grid in ``[0, depart_window]``, main-road vehicles a
@@ -208,8 +211,11 @@ class HighwayMergeEnv(SumoTask):
     def _build(self) -> SceneGeometry:
         cfg = self.config
         self.n_ramp_cavs, self.n_ramp_hdvs = cfg.ramp_cavs, cfg.ramp_hdvs
+        weights = {"speed": cfg.w_speed, "collision": cfg.w_collision, "merge": cfg.w_merge}
+        if cfg.w_success:  # not part of the task's default reward: reported either way
+            weights["success"] = cfg.w_success
         self.reward = Reward([Term("speed", "mean_of_present", cfg.v_max), Term("collision", "per_collision"),
-                              Term("merge")], {"speed": cfg.w_speed, "collision": cfg.w_collision, "merge": cfg.w_merge})
+                              Term("merge"), Term("success")], weights)
         self.network: MergeRoad = _merge_road(cache_folder(cfg.network_cache), length=cfg.road_length,
                                               n_lanes=cfg.n_lanes, merge_x=cfg.merge_x, accel_length=cfg.accel_length,
                                               ramp_length=cfg.ramp_length, v_max=cfg.v_max)
@@ -329,7 +335,7 @@ class HighwayMergeEnv(SumoTask):
     def _cav_terms(self) -> dict[str, list[float]]:
         tracker = self.tracker
         return {"speed": rewards.speed(self._state, self.n_cavs), "collision": rewards.collision(tracker),
-                "merge": rewards.flags(self.n_cavs, tracker.reached)}
+                "merge": rewards.flags(self.n_cavs, tracker.reached), "success": rewards.flags(self.n_cavs, tracker.exited)}
 
     def _colour(self, k: int):
         from gitsr.envs.rendering import VEHICLE_COLOURS

@@ -12,7 +12,7 @@ from gitsr.envs.config import MergeConfig, OffRampConfig, TaskConfig
 def test_shared_fields_are_declared_once():
     shared = {f.name for f in dataclasses.fields(TaskConfig)}
     own = {cls: {f.name for f in dataclasses.fields(cls)} - shared for cls in (OffRampConfig, MergeConfig)}
-    assert own[OffRampConfig] == {"cav_exits", "exits", "intention_length", "w_intention", "w_success"}
+    assert own[OffRampConfig] == {"cav_exits", "exits", "intention_length", "w_intention"}  # w_success: shared
     assert own[MergeConfig] == {"n_ramp_cavs", "n_ramp_hdvs", "merge_x", "accel_length", "ramp_length", "w_merge"}
 
 

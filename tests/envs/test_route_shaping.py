@@ -70,3 +70,17 @@ def test_without_a_weight_the_term_is_reported_and_not_summed(make_env):
     _, reward, *_, info = env.step(np.full(env.n_cavs, 4))
     assert "reward_route" in info and "route" not in env.reward.weights
     assert reward == pytest.approx(sum(w * info[f"reward_{t}"] for t, w in env.reward.weights.items()))
+
+
+def test_the_success_term_is_every_tasks(make_merge_env):
+    """w_success pays each CAV that succeeds by its task's own rule: on the merge task, reaching the road's end."""
+    env = make_merge_env(n_cavs=2, n_hdvs=0, w_success=50.0, cav_control="sumo")
+    env.reset(seed=1)
+    paid, done = 0.0, False
+    while not done:
+        _, reward, terminated, truncated, info = env.step(np.full(env.n_cavs, 4))
+        assert reward == pytest.approx(sum(w * info[f"reward_{t}"] for t, w in env.reward.weights.items()))
+        paid += info["reward_success"]
+        done = terminated or truncated
+    assert env.reward.weights["success"] == 50.0
+    assert paid == info["metrics"]["success_rate"] * env.n_cavs and paid > 0
