@@ -113,25 +113,7 @@ class ExperimentConfig:
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "ExperimentConfig":
         """Read an experiment file; a bare name (``smoke``) is one of the shipped ones."""
-        shipped = CONFIGS_DIR / f"{path}.yaml"
-        if not Path(path).is_file() and "/" not in str(path) and shipped.is_file():
-            path = shipped
-        try:
-            data = yaml.safe_load(Path(path).read_text())
-        except yaml.YAMLError as exc:
-            where = getattr(exc, "problem_mark", None)
-            line = f" at line {where.line + 1}" if where is not None else ""
-            raise ValueError(f"{path}: not valid YAML{line}: {getattr(exc, 'problem', None) or exc}") from None
-        data = {} if data is None else data
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: an experiment is a mapping of keys, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{path}: unknown keys {unknown}; known: {sorted(known)}")
-        missing = [k for k in ("name", "recipes") if k not in data]
-        if missing:
-            raise ValueError(f"{path}: missing {missing}")
+        path, data = read_config(path, cls, "an experiment", ("name", "recipes"))
         _check_types(path, data)
         cfg = cls(**data)
         if not cfg.recipes or not cfg.seeds:
@@ -166,18 +148,58 @@ class ExperimentConfig:
 
     @property
     def location(self) -> str:
-        """Where the results are: ``<storage>/<name>`` (a URI or a path), else the local folder (absolute)."""
-        if self.storage is None:
-            return str(self.folder.resolve())
-        if is_uri(self.storage):
-            return f"{self.storage.rstrip('/')}/{self.name}"
-        return str((Path(self.storage) / self.name).resolve())
+        """Where the results are (:func:`results_location`)."""
+        return results_location(self.root, self.storage, self.name)
+
+
+def read_config(path: str | os.PathLike, cls: type, what: str, required: tuple[str, ...]) -> tuple[Path, dict]:
+    """``(path, mapping)`` of a config file for dataclass ``cls`` (a bare name: one of the shipped ones), refused in
+    one line naming the file: not readable, not YAML (with the line), not a mapping, an unknown or a missing key."""
+    shipped = CONFIGS_DIR / f"{path}.yaml"
+    if not Path(path).is_file() and "/" not in str(path) and shipped.is_file():
+        path = shipped
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read it: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        line = f" at line {where.line + 1}" if where is not None else ""
+        raise ValueError(f"{path}: not valid YAML{line}: {getattr(exc, 'problem', None) or exc}") from None
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: {what} is a mapping of keys, got {type(data).__name__}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown keys {unknown}; known: {sorted(known)}")
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing {missing}")
+    return path, data
+
+
+def results_location(root: str, storage: str | None, name: str) -> str:
+    """Where an experiment's (or a search's) results are: ``<storage>/<name>`` (a URI, or a folder made absolute),
+    else ``<root>/<name>`` on this machine (absolute)."""
+    if storage is None:
+        return str((Path(root) / name).resolve())
+    if is_uri(storage):
+        return f"{storage.rstrip('/')}/{name}"
+    return str((Path(storage) / name).resolve())
 
 
 def is_folder_name(name: Any) -> bool:
     """One plain folder name: ``<root>/<name>`` stays inside ``root`` (no ``..``, ``/``, absolute path or empty)."""
     return (isinstance(name, str) and name not in ("", ".", "..") and not any(c in name for c in "/\\\0")
             and Path(name).name == name)
+
+
+def is_gpu_share(value: Any) -> bool:
+    """A trial's GPUs as Ray takes them: a fraction of one GPU (``0.5``), or whole GPUs (``2``); ``0``: none."""
+    return (isinstance(value, int | float) and not isinstance(value, bool) and 0 <= value
+            and (value <= 1 or float(value).is_integer()))
 
 
 def _check_types(path, data: dict) -> None:
@@ -198,8 +220,7 @@ def _check_types(path, data: dict) -> None:
         "storage": (lambda v: v is None or (isinstance(v, str) and v), "a URI (s3://bucket/path) or a folder"),
         "address": (lambda v: v is None or isinstance(v, str), "a Ray address"),
         "cpus_per_trial": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
-        "gpus_per_trial": (lambda v: isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v
-                           and (v <= 1 or float(v).is_integer()), "a number >= 0 (a fraction of one GPU, or whole GPUs)"),
+        "gpus_per_trial": (is_gpu_share, "a number >= 0 (a fraction of one GPU, or whole GPUs)"),
         "checkpoint_every": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
         "max_retries": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
     }

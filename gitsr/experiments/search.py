@@ -22,15 +22,15 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from gitsr.experiments.grid import (_check_address, _cli_value, _die_with_parent, _node, _one_line,
-                                    check_client_storage, check_resources, fit_parser, is_folder_name, scratch_folder,
-                                    storage_spec)
+                                    check_client_storage, check_resources, fit_parser, is_folder_name, is_gpu_share,
+                                    read_config, results_location, scratch_folder, storage_spec)
 from gitsr.experiments.storage import Storage, StorageSpec, is_uri
 
 __all__ = ["SearchConfig", "run_search", "DISTRIBUTIONS"]
@@ -88,26 +88,7 @@ class SearchConfig:
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "SearchConfig":
         """Read a search file; a bare name (``search_quick``) is one of the shipped ones."""
-        from gitsr.experiments.grid import CONFIGS_DIR
-
-        shipped = CONFIGS_DIR / f"{path}.yaml"
-        if not Path(path).is_file() and "/" not in str(path) and shipped.is_file():
-            path = shipped
-        try:
-            data = yaml.safe_load(Path(path).read_text())
-        except OSError as exc:
-            raise ValueError(f"{path}: cannot read it: {exc.strerror or exc}") from None
-        except yaml.YAMLError as exc:
-            raise ValueError(f"{path}: not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: a search is a mapping of keys, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{path}: unknown keys {unknown}; known: {sorted(known)}")
-        missing = [k for k in ("name", "recipe", "space") if k not in data]
-        if missing:
-            raise ValueError(f"{path}: missing {missing}")
+        path, data = read_config(path, cls, "a search", ("name", "recipe", "space"))
         cfg = cls(**data)
         cfg.check(str(path))
         return cfg
@@ -135,9 +116,7 @@ class SearchConfig:
             "reduction_factor": is_int(self.reduction_factor) and self.reduction_factor >= 2,
             "seed": is_int(self.seed) and self.seed >= 0,
             "cpus_per_trial": is_int(self.cpus_per_trial) and self.cpus_per_trial >= 1,
-            "gpus_per_trial": (isinstance(self.gpus_per_trial, int | float) and not isinstance(self.gpus_per_trial, bool)
-                               and 0 <= self.gpus_per_trial and (self.gpus_per_trial <= 1
-                                                                 or float(self.gpus_per_trial).is_integer())),
+            "gpus_per_trial": is_gpu_share(self.gpus_per_trial),
             "root": isinstance(self.root, str) and bool(self.root),
             "storage": self.storage is None or (isinstance(self.storage, str) and bool(self.storage)),
             "address": self.address is None or isinstance(self.address, str),
@@ -163,11 +142,7 @@ class SearchConfig:
 
     @property
     def location(self) -> str:
-        if self.storage is None:
-            return str((Path(self.root) / self.name).resolve())
-        if is_uri(self.storage):
-            return f"{self.storage.rstrip('/')}/{self.name}"
-        return str((Path(self.storage) / self.name).resolve())
+        return results_location(self.root, self.storage, self.name)
 
     @property
     def max_episodes(self) -> int:
