@@ -49,7 +49,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import IO, Any, Callable, Iterator
 
 import yaml
 
@@ -381,6 +381,25 @@ def _die_with_parent() -> Callable[[], None] | None:
     return preexec
 
 
+def run_watched(args: list[str], *, cwd: Path, env: dict, log: IO[str], every: float,
+                on_poll: Callable[[], None]) -> int:
+    """``args`` in a child process (its output into ``log``; killed with this process: :func:`_die_with_parent`),
+    calling ``on_poll`` every ``every`` s while it runs and once after it ended; its exit code. Where ``on_poll``
+    raises, or this is interrupted, the child is killed: no orphan trains on."""
+    proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, cwd=cwd, env=env, preexec_fn=_die_with_parent())
+    try:
+        while True:
+            time.sleep(every)
+            ended = proc.poll() is not None
+            on_poll()
+            if ended:
+                return proc.returncode
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 SCRATCH_PREFIX = "gitsr-scratch-"
 
 
@@ -470,8 +489,9 @@ class _Attempt:
         from gitsr.rl.checkpoint import NotACheckpointError, load_checkpoint
 
         meta = self.store.read_json(f"{self.rel}/resume/meta.json")
-        data = self.store.read_bytes(f"{self.rel}/resume/last.ckpt") if isinstance(meta, dict) else None
-        if not isinstance(meta, dict) or meta.get("config") != self.fingerprint or data is None:
+        ours = isinstance(meta, dict) and meta.get("config") == self.fingerprint
+        data = self.store.read_bytes(f"{self.rel}/resume/last.ckpt") if ours else None  # read only if ours
+        if data is None:
             self.store.delete(f"{self.rel}/resume")  # none, or another configuration's: never resumed from
             return None
         self.last.parent.mkdir(parents=True, exist_ok=True)
@@ -524,22 +544,15 @@ class _Attempt:
         storage briefly unreachable) is noted in the log and tried again at the next poll: only the outputs of
         a finished attempt must reach the storage."""
         with open(self.log, "a") as log:
-            proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, cwd=self.folder.parent, env=env,
-                                    preexec_fn=_die_with_parent())
-            try:
-                while proc.poll() is None:
-                    time.sleep(self.POLL_S)
-                    try:
-                        self.sync()
-                    except Exception as exc:  # noqa: BLE001 - any storage error: the next poll tries again
-                        log.write(f"[gitsr experiment] the resume checkpoint did not reach the storage "
-                                  f"({_one_line(exc, 300)}); trying again\n")
-                        log.flush()
-            finally:
-                if proc.poll() is None:  # this task was cancelled: no orphan trains on
-                    proc.kill()
-                    proc.wait()
-        return proc.returncode
+            def sync() -> None:
+                try:
+                    self.sync()
+                except Exception as exc:  # noqa: BLE001 - any storage error: the next poll tries again
+                    log.write(f"[gitsr experiment] the resume checkpoint did not reach the storage "
+                              f"({_one_line(exc, 300)}); trying again\n")
+                    log.flush()
+
+            return run_watched(args, cwd=self.folder.parent, env=env, log=log, every=self.POLL_S, on_poll=sync)
 
     def publish(self, done: dict) -> None:
         """The finished attempt's outputs into ``trials/<name>/``: what was there is removed first, ``done.json``
@@ -589,7 +602,7 @@ def run_trial(cfg: ExperimentConfig, trial: Trial, spec: StorageSpec, recipe_tex
             raise RuntimeError(f"trial {trial.name}: gitsr fit exited with {code}:\n{tail}")
         if not attempt.last.is_file():
             raise RuntimeError(f"trial {trial.name}: gitsr fit exited 0 but wrote no {attempt.last.name}")
-        attempt.sync()  # the final checkpoint, should the evaluation fail
+        attempt.sync()  # the final checkpoint, should the evaluation fail (a storage error here fails the attempt)
         _evaluate(cfg, ["--checkpoint", str(attempt.last)], folder / "eval.json", f"trial {trial.name}", env=env)
         done = {"trial": trial.name, "recipe": trial.recipe, "seed": trial.seed, "seconds": time.time() - start,
                 "node": _node(), "resumed_from_episode": None if resumed is None else resumed + 1,

@@ -18,19 +18,17 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from gitsr.experiments.grid import (_check_address, _cli_value, _die_with_parent, _node, _one_line,
+from gitsr.experiments.grid import (_check_address, _cli_value, _node, _one_line,
                                     check_client_storage, check_resources, fit_parser, is_folder_name, is_gpu_share,
-                                    read_config, results_location, scratch_folder, storage_spec)
+                                    read_config, results_location, run_watched, scratch_folder, storage_spec)
 from gitsr.experiments.storage import Storage, StorageSpec, is_uri
 
 __all__ = ["SearchConfig", "run_search", "DISTRIBUTIONS"]
@@ -266,14 +264,10 @@ def search_trial(values: dict[str, Any], *, cfg: SearchConfig, recipe_text: str,
         args, trial = _sample_config(cfg, folder, values)
         (folder / "trial.yaml").write_text(trial)
         env = {**os.environ, **_device_env(cfg)}  # type: ignore[arg-type]
-        seen, code = 0, None
-        log = open(folder / "fit.log", "w")
-        proc = subprocess.Popen([sys.executable, "-m", "gitsr.cli", "fit", *args], stdout=log, stderr=subprocess.STDOUT,
-                                cwd=scratch, env=env, preexec_fn=_die_with_parent())
-        try:
-            while code is None:
-                time.sleep(1.0)
-                code = proc.poll()
+        seen = 0
+        with open(folder / "fit.log", "w") as log:
+            def report() -> None:
+                nonlocal seen
                 for line in _read_validations(folder / "validation.jsonl", seen):
                     seen += 1
                     # the outputs so far, first: the scheduler may stop this sample at this report, and a stopped
@@ -286,16 +280,16 @@ def search_trial(values: dict[str, Any], *, cfg: SearchConfig, recipe_text: str,
                         log.flush()
                     tune.report({"episode": line["episode"], **{k: v for k, v in line.items() if k != "episode"},
                                  "node": _node()})
-            if code != 0:
-                tail = (folder / "fit.log").read_text()[-2000:]
-                raise RuntimeError(f"search sample {trial_id}: gitsr fit exited with {code}:\n{tail}")
-        finally:
-            if proc.poll() is None:  # stopped by the scheduler
-                proc.kill()
-                proc.wait()
-            log.close()
-            (folder / "values.json").write_text(json.dumps(values))
-            store.upload(folder, f"trials/{trial_id}")
+
+            try:
+                code = run_watched([sys.executable, "-m", "gitsr.cli", "fit", *args], cwd=scratch, env=env, log=log,
+                                   every=1.0, on_poll=report)
+            finally:
+                (folder / "values.json").write_text(json.dumps(values))
+                store.upload(folder, f"trials/{trial_id}")
+        if code != 0:
+            tail = (folder / "fit.log").read_text()[-2000:]
+            raise RuntimeError(f"search sample {trial_id}: gitsr fit exited with {code}:\n{tail}")
 
 
 def _nest(values: dict[str, Any]) -> dict:
