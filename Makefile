@@ -34,7 +34,7 @@ evaluate: $(STAMP)
 
 # lint, type-check, then the tests (CI runs this)
 test: $(STAMP)
-	$(BIN)/ruff check gitsr tests benchmarks
+	$(BIN)/ruff check gitsr tests benchmarks scripts
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=25
 

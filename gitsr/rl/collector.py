@@ -78,16 +78,21 @@ class Collector:
         n_step: steps per return (default ``1``). gamma: their discount (needed with ``n_step > 1`` by
             :meth:`start`; the learner's, which may be set after construction).
         per_cav_reward: store each CAV's own reward (``info["cav_reward"]``) instead of the shared one.
+        store_executed: where a safety layer replaced actions (the env's ``info["executed_action"]``, with
+            ``cav_safety="shield"``), store the actions that ran instead of the policy's (default ``False``). An
+            off-policy learner wants them: its targets are of the transitions that happened. A learner whose
+            loss uses the policy's probability of its own action (PPO) does not.
         seed: seeds the episode seeds and exploration.
     """
 
     def __init__(self, env_id: str, env_kwargs: dict[str, Any] | None = None, num_envs: int = 1,
                  exploration: LinearEpsilon | None = None, n_step: int = 1, gamma: float | None = None,
-                 per_cav_reward: bool = False, seed: int = 0) -> None:
+                 per_cav_reward: bool = False, store_executed: bool = False, seed: int = 0) -> None:
         if num_envs < 1 or n_step < 1:
             raise ValueError(f"num_envs and n_step must be at least 1, got {num_envs}, {n_step}")
         self.env_id, self.env_kwargs, self.num_envs = env_id, dict(env_kwargs or {}), num_envs
         self.exploration, self.n_step, self.gamma, self.per_cav_reward = exploration, n_step, gamma, per_cav_reward
+        self.store_executed = store_executed
         self.env: Any = None  # built by make_env(): the spaces (and, with one env, the env itself)
         self.envs: Any = None  # LocalEnv or EnvWorkers, started by start()
         self.obs: list[dict] = []
@@ -187,13 +192,16 @@ class Collector:
                     continue
                 next_obs, reward, terminated, truncated, info = result
                 reward = self.reward_of(reward, info)
+                action = actions[i]
+                if self.store_executed and "executed_action" in info:
+                    action = np.asarray(info["executed_action"], dtype=action.dtype)
                 if self.windows:
-                    for o, a, ret, nxt, term, discount in self.windows[i].push(obs[i], actions[i], reward, next_obs,
+                    for o, a, ret, nxt, term, discount in self.windows[i].push(obs[i], action, reward, next_obs,
                                                                                terminated, truncated):
                         store(i, o, a, ret, nxt, term, False, discount)
                         stored += 1
                 else:
-                    store(i, obs[i], actions[i], reward, next_obs, terminated, truncated, None)
+                    store(i, obs[i], action, reward, next_obs, terminated, truncated, None)
                     stored += 1
                 steps[i] += 1
                 if count:

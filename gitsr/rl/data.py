@@ -140,6 +140,9 @@ class ReplayDataModule(L.LightningDataModule):
         per_cav_reward: store each CAV's own reward (the env's ``info["cav_reward"]``) instead of the
             shared one, so that CAV ``i``'s TD target uses its own reward (default ``False``: the
             paper's shared reward). The logged return stays the env's shared one.
+        store_executed: store the actions that ran where the env's safety layer replaced the policy's
+            (``info["executed_action"]``, with ``cav_safety="shield"``; default ``True``): the TD targets are
+            then of the transitions that happened. ``False`` stores the policy's choices.
         seed: seeds the episodes (drawn in ``[2**30, 2**31)``), exploration and sampling.
     """
 
@@ -148,7 +151,7 @@ class ReplayDataModule(L.LightningDataModule):
                  epsilon_start: float = 0.99, epsilon_end: float = 0.001, epsilon_decay_steps: int = 40_000,
                  train_every: int = 1, num_envs: int = 1, n_step: int = 1, prioritized: bool = False,
                  alpha: float = 0.6, beta_start: float = 0.4, beta_steps: int = 100_000, per_cav_reward: bool = False,
-                 seed: int = 0) -> None:
+                 store_executed: bool = True, seed: int = 0) -> None:
         super().__init__()
         for name, value in (("batch_size", batch_size), ("buffer_size", buffer_size), ("train_every", train_every),
                             ("epsilon_decay_steps", epsilon_decay_steps), ("num_envs", num_envs),
@@ -176,7 +179,8 @@ class ReplayDataModule(L.LightningDataModule):
         self.per_cav_reward = per_cav_reward
         # the envs, exploration and n-step windows (gamma, the learner's, is set in setup)
         self.collector = Collector(env_id, env_kwargs, num_envs=num_envs, exploration=exploration, n_step=n_step,
-                                   gamma=None, per_cav_reward=per_cav_reward, seed=seed)
+                                   gamma=None, per_cav_reward=per_cav_reward,
+                                   store_executed=store_executed, seed=seed)
         self.buffer: Any = None  # a ReplayBuffer, built in setup() once the network's keys are known
         self.episodes = 0
         self.last_episode: dict[str, float] = {}

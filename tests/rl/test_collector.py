@@ -87,3 +87,37 @@ def test_n_step_transitions_come_through_the_collector():
     assert len(got) == 12 and discounts == [0.125] * 10 + [0.25, 0.5]
     with pytest.raises(ValueError, match="n-step returns need the learner's gamma"):
         Collector(gitsr.ENV_ID, n_step=3).start()  # before any env is built
+
+
+def always_left_accelerating(obs, epsilon, rng):
+    """Every CAV changes left and accelerates, every step: the shield replaces it wherever there is no lane
+    to the left or no safe gap."""
+    return np.zeros(obs["agent_mask"].shape, np.int64)
+
+
+@pytest.mark.parametrize("store_executed", [True, False])
+def test_a_shielded_step_stores_the_actions_that_ran_or_the_policys(store_executed):
+    """With ``cav_safety="shield"`` the env reports the actions it executed; ``store_executed`` stores those
+    (the transitions that happened), otherwise the policy's choice. The policy here is always replaced on
+    the leftmost lane, so both cases differ from each other in a 12-step episode."""
+    got, executed = [], []
+    collector = Collector(gitsr.ENV_ID, {**KWARGS, "cav_safety": "shield"}, store_executed=store_executed, seed=2)
+    try:
+        collector.start()
+        step = collector.envs.step
+
+        def spy(actions):
+            results = step(actions)
+            executed.append(results[0][4]["executed_action"].copy())
+            return results
+
+        collector.envs.step = spy
+        for _ in collector.until_episode_end(always_left_accelerating, lambda *t: got.append(t[2].copy())):
+            pass
+    finally:
+        collector.close()
+    assert len(got) == len(executed) == 12
+    replaced = [not np.array_equal(e, np.zeros_like(e)) for e in executed]
+    assert any(replaced)  # the test means something: the shield did replace actions
+    for stored, ran in zip(got, executed):
+        assert np.array_equal(stored, ran if store_executed else np.zeros_like(ran))

@@ -1,0 +1,189 @@
+"""Evaluate an experiment's trained trials, and the reference policies, under several traffic settings and
+with and without the shield, on one range of evaluation seeds; then tabulate, with a failure analysis.
+
+Issue 17's report (docs/results.md §7) comes from this script: the experiment picks nothing here, it only
+evaluates every trial's ``checkpoints/last.ckpt`` once per setting on the seeds given (the test range).
+
+    python scripts/evaluate_settings.py runs/experiments/driver_offramp --seed 7000 --episodes 100 \
+        --output docs/results/driver_offramp/test
+
+Each evaluation is one JSON in ``--output`` (kept: a rerun skips what exists), run in its own process (libsumo:
+one simulation per process), ``--jobs`` at a time. ``summary.md`` there holds the tables: per setting, the
+mean over trials of each trial's mean over episodes, the spread over trials, and the references on the same
+episodes; and what failed, per CAV, by the CAV's goal (off-ramp: its exit; merge: ramp or main road) and how
+(collided, missed its goal, still driving at the truncation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: name -> env arguments over the checkpoint's own, under the task's own reward (no success bonus, no shaping)
+SETTINGS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "default, no shield": {"cav_safety": "off"},
+    "denser (14 HDVs)": {"n_hdvs": 14},
+    "lighter (6 HDVs)": {"n_hdvs": 6},
+    "departures in 5 s": {"depart_window": 5.0},
+    "departures in 20 s": {"depart_window": 20.0},
+}
+TASK_REWARD = {"w_success": 0.0, "w_route": 0.0}
+REFERENCES = ("sumo", "keep", "random")
+STATUS = {1: "still driving at truncation", 3: "collided", 4: "missed its goal"}
+
+
+def slug(text: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in text).strip("_")
+
+
+def run_one(job: dict[str, Any]) -> str:
+    """One policy under one setting: per episode the four metrics and each CAV's final status and goal."""
+    import torch
+
+    torch.set_num_threads(1)
+    from gitsr.envs import make
+    from gitsr.evaluation import _n_cavs, resolve_policy
+
+    name, env_id, env_kwargs, make_policy = resolve_policy(job.get("policy"), job.get("checkpoint"),
+                                                           job.get("env_id"), job["env_kwargs"])
+    env = make(env_id, **env_kwargs)
+    episodes = []
+    try:
+        act = make_policy(_n_cavs(env), job["seed"])
+        for seed in range(job["seed"], job["seed"] + job["episodes"]):
+            obs, _ = env.reset(seed=seed)
+            task = env.unwrapped
+            if hasattr(task, "cav_exits"):
+                goals = [f"exit {e}" for e in task.cav_exits]
+            else:
+                goals = ["ramp" if i < task.n_ramp_cavs else "main road" for i in range(task.n_cavs)]
+            steps, replaced = 0, 0
+            while True:
+                obs, _, terminated, truncated, info = env.step(act(obs))
+                steps += 1
+                replaced += int(np.sum(info.get("shield_replaced", 0)))
+                if terminated or truncated:
+                    break
+            episodes.append(dict(info["metrics"], seed=seed, steps=steps, truncated=bool(truncated),
+                                 shield_replaced=replaced, cav_status=[int(s) for s in info["cav_status"]],
+                                 cav_goal=goals))
+    finally:
+        env.close()
+    out = {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, "seed": job["seed"],
+           "episodes": job["episodes"], "setting": job["setting"], "per_episode": episodes}
+    tmp = job["output"] + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(out, f)
+    os.replace(tmp, job["output"])
+    return job["output"]
+
+
+def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings: dict[str, dict]) -> list[dict]:
+    trials = sorted(p for p in (experiment / "trials").iterdir() if (p / "checkpoints" / "last.ckpt").exists())
+    if not trials:
+        raise SystemExit(f"{experiment}: no trial with checkpoints/last.ckpt")
+    from gitsr.evaluation import resolve_policy
+
+    env_id = resolve_policy(checkpoint=str(trials[0] / "checkpoints" / "last.ckpt")).env_id  # the references' task
+    jobs = []
+    for setting, kwargs in settings.items():
+        env_kwargs = {**TASK_REWARD, **kwargs}
+        for t in trials:
+            jobs.append({"checkpoint": str(t / "checkpoints" / "last.ckpt"), "env_kwargs": env_kwargs, "seed": seed,
+                         "episodes": episodes, "setting": setting, "trial": t.name,
+                         "output": str(output / f"{slug(setting)}--{t.name}.json")})
+        if kwargs.get("cav_safety") == "off":
+            continue  # the references have no shield to take off: their "default" row stands
+        ref_kwargs = {k: v for k, v in env_kwargs.items() if k not in TASK_REWARD}
+        for ref in REFERENCES:
+            jobs.append({"policy": ref, "env_id": env_id, "env_kwargs": ref_kwargs, "seed": seed, "episodes": episodes,
+                         "setting": setting, "trial": ref, "output": str(output / f"{slug(setting)}--{ref}.json")})
+    return jobs
+
+
+def fmt(values: list[float], digits: int) -> str:
+    a = np.asarray(values, float)
+    if len(a) == 1:
+        return f"{a[0]:.{digits}f}"
+    return f"{a.mean():.{digits}f} ± {a.std(ddof=1):.{digits}f}"
+
+
+def summarise(output: Path, jobs: list[dict]) -> str:
+    from gitsr.experiments.stats import bootstrap_ci
+
+    rows: dict[str, dict[str, list[dict]]] = {}
+    for job in jobs:
+        result = json.loads(Path(job["output"]).read_text())
+        kind = job["trial"] if "policy" in job else job["trial"].rsplit("-seed", 1)[0]  # the recipe
+        rows.setdefault(job["setting"], {}).setdefault(kind, []).append(result)
+    lines = ["| setting | policy | runs | success | collisions / ep. | mean CAV speed (m/s) | return (task reward) "
+             "| shield replaced / ep. |", "|---|---|---|---|---|---|---|---|"]
+    failures: dict[str, dict[tuple[str, str], int]] = {}
+    for setting, kinds in rows.items():
+        for kind in sorted(kinds, key=lambda k: (k in REFERENCES, REFERENCES.index(k) if k in REFERENCES else k)):
+            results = kinds[kind]
+            per_run = {m: [float(np.mean([e[m] for e in r["per_episode"]])) for r in results]
+                       for m in ("success_rate", "collisions", "mean_speed", "return", "shield_replaced")}
+            success = fmt(per_run["success_rate"], 3)
+            if len(results) > 1:
+                lo, hi = bootstrap_ci(per_run["success_rate"])
+                success += f" [{lo:.3f}, {hi:.3f}]"
+            lines.append(f"| {setting} | {kind} | {len(results)} | {success} | {fmt(per_run['collisions'], 3)} | "
+                         f"{fmt(per_run['mean_speed'], 2)} | {fmt(per_run['return'], 1)} | "
+                         f"{fmt(per_run['shield_replaced'], 2)} |")
+            if kind not in REFERENCES:
+                counts = failures.setdefault(f"{setting} | {kind}", {})
+                for r in results:
+                    for e in r["per_episode"]:
+                        for status, goal in zip(e["cav_status"], e["cav_goal"]):
+                            counts[(goal, "CAVs")] = counts.get((goal, "CAVs"), 0) + 1
+                            if status in STATUS:
+                                counts[(goal, STATUS[status])] = counts.get((goal, STATUS[status]), 0) + 1
+    lines += ["", "Failures of the learned policies, all runs together, by each CAV's goal:", "",
+              "| setting | policy | goal | CAVs | " + " | ".join(STATUS.values()) + " |",
+              "|---|---|---|---|" + "---|" * len(STATUS)]
+    for setting, counts in failures.items():
+        for goal in sorted({g for g, _ in counts}):
+            lines.append(f"| {setting} | {goal} | {counts[(goal, 'CAVs')]} | " +
+                         " | ".join(str(counts.get((goal, s), 0)) for s in STATUS.values()) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("experiment", type=Path, help="an experiment's results folder, runs/experiments/<name>")
+    parser.add_argument("--seed", type=int, required=True, help="the first evaluation seed")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--output", type=Path, required=True)
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--settings", type=json.loads, default=None,
+                        help="a JSON object, name -> env arguments, instead of the built-in settings")
+    args = parser.parse_args(argv)
+    from gitsr.evaluation import check_seeds
+
+    check_seeds(args.seed, args.episodes)
+    args.output.mkdir(parents=True, exist_ok=True)
+    jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS)
+    todo = [j for j in jobs if not Path(j["output"]).exists()]
+    print(f"{len(jobs)} evaluations, {len(todo)} to run", flush=True)
+    with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:
+        for done in pool.map(run_one, todo):
+            print("done", done, flush=True)
+    summary = summarise(args.output, jobs)
+    (args.output / "summary.md").write_text(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, "
+                                            f"{args.experiment}\n\n" + summary)
+    print(summary)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""scripts/evaluate_settings.py's tables, on hand-made results with known answers (no SUMO)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "evaluate_settings.py"
+
+
+@pytest.fixture(scope="module")
+def script():
+    spec = importlib.util.spec_from_file_location("evaluate_settings", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def episode(success, collisions, speed, status, goals, replaced=0):
+    return {"success_rate": success, "collisions": collisions, "mean_speed": speed, "return": 10.0 * success,
+            "shield_replaced": replaced, "cav_status": status, "cav_goal": goals}
+
+
+def write(path, episodes):
+    path.write_text(json.dumps({"per_episode": episodes}))
+    return str(path)
+
+
+def test_the_table_averages_runs_and_the_failures_count_cavs_by_goal_and_status(script, tmp_path):
+    goals = ["exit 1", "exit 2"]
+    jobs = [
+        # two seeds of one recipe: per run means 0.75 and 0.25 -> 0.500 ± 0.354 over runs
+        {"checkpoint": "a", "trial": "driver-seed0", "setting": "default", "output": write(tmp_path / "a.json", [
+            episode(1.0, 0, 20.0, [2, 2], goals, replaced=2), episode(0.5, 1, 18.0, [2, 3], goals)])},
+        {"checkpoint": "b", "trial": "driver-seed1", "setting": "default", "output": write(tmp_path / "b.json", [
+            episode(0.5, 0, 16.0, [4, 2], goals), episode(0.0, 0, 14.0, [1, 4], goals)])},
+        {"policy": "sumo", "trial": "sumo", "setting": "default", "output": write(tmp_path / "s.json", [
+            episode(1.0, 0, 17.0, [2, 2], goals)])},
+    ]
+    table = script.summarise(tmp_path, jobs)
+    lines = table.splitlines()
+    learned = next(line for line in lines if line.startswith("| default | driver |"))
+    cells = [c.strip() for c in learned.split("|")[1:-1]]
+    assert cells[2] == "2" and cells[3].startswith("0.500 ± 0.354")
+    assert cells[4] == "0.250 ± 0.354"  # collisions per episode: 0.5 and 0 per run
+    assert cells[5] == "17.00 ± 2.83"  # speeds 19 and 15
+    assert cells[7] == "0.50 ± 0.71"  # shield replacements per episode: 1 and 0
+    assert "| default | sumo | 1 | 1.000 | 0.000 | 17.00 | 10.0 | 0.00 |" in lines
+    # exit 1: 4 CAVs, one missed its goal (4) and one still driving (1); exit 2: 4 CAVs, one collided (3), one missed
+    assert "| default | driver | exit 1 | 4 | 1 | 0 | 1 |" in lines
+    assert "| default | driver | exit 2 | 4 | 0 | 1 | 1 |" in lines
+    assert not any("| sumo | exit" in line for line in lines)  # references are not in the failure table
+
+
+def test_jobs_refuse_an_experiment_without_trained_trials(script, tmp_path):
+    (tmp_path / "trials" / "x-seed0").mkdir(parents=True)
+    with pytest.raises(SystemExit, match="no trial with checkpoints/last.ckpt"):
+        script.jobs_for(tmp_path, 7000, 10, tmp_path / "out", script.SETTINGS)
