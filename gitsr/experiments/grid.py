@@ -695,6 +695,14 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
         env_check(env_id or ENV_ID, kwargs, f"references {cfg.references}")
 
 
+def start_local_ray() -> None:
+    """A new Ray on this machine, over all its cores, even where a cluster started by ``ray start`` runs here:
+    ``ray.init()`` alone would join that one (and refuse ``num_cpus``), which ``address: null`` does not mean."""
+    import ray
+
+    ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+
+
 def _check_address(address: str, timeout: float = 10.0) -> None:
     """Refuse, within ``timeout`` s, a Ray address nothing listens at: ``ray.init`` would wait minutes on it."""
     if address in ("auto", "local"):
@@ -815,7 +823,7 @@ def _run_locked(cfg: ExperimentConfig) -> dict:
             except Exception as exc:  # e.g. ray's AuthenticationError: one line, not Ray's traceback
                 raise RuntimeError(f"cannot join the Ray cluster at {cfg.address}: {_one_line(exc, 300)}") from None
         elif started:
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+            start_local_ray()
         try:
             status.update(_run_tasks(cfg, todo, refs))
         finally:

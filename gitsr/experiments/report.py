@@ -230,27 +230,42 @@ def grid_figure(path: Path, seed: int = 0, step: int = 24) -> None:
     plt.close(fig)
 
 
+def _episode_matrix(seeds: list[dict], metric: str) -> np.ndarray | None:
+    """seeds x evaluation episodes of one metric, or ``None`` where the seeds' episode lists differ in length."""
+    rows = [s["episodes"][metric] for s in seeds]
+    if not rows or not rows[0] or any(len(r) != len(rows[0]) for r in rows):
+        return None
+    return np.asarray(rows, np.float64)
+
+
 def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
-    """Per method: the mean over seeds with its 95% bootstrap CI, and the IQM over every seed x episode
-    result; per compared pair: Welch's p over the seeds' means and the probability of improvement over
-    seed x episode results, ``*`` where p < 0.05."""
-    from gitsr.experiments.stats import bootstrap_ci, iqm, probability_of_improvement, welch
+    """Per method: the mean over seeds with its 95% bootstrap CI, and the IQM over every seed x episode result
+    with its 95% stratified-bootstrap CI (rliable's: the seeds resampled within each evaluation episode). Per
+    compared pair and metric (together, the claims table): Welch's p over the seeds' means, the same p
+    Holm-adjusted over every test of the table, Hedges' g over the seeds' means with its bootstrap CI, and the
+    probability of improvement over seed x episode results; ``*`` where the Holm-adjusted p < 0.05."""
+    from gitsr.experiments.stats import (bootstrap_ci, hedges_g, hedges_g_ci, holm, iqm, probability_of_improvement,
+                                         stratified_bootstrap_ci, welch)
 
     # the compared metrics every trial has (an evaluation always has all four; hand-made data may not)
     compared = [m for m in COMPARED if all(m in s["eval"] for seeds in methods.values() for s in seeds)]
-    lines = ["| method | metric | mean over seeds [95% bootstrap CI] | IQM over seed x episode |", "|---|---|---|---|"]
+    lines = ["| method | metric | mean over seeds [95% bootstrap CI] | IQM over seed x episode [95% stratified "
+             "bootstrap CI] |", "|---|---|---|---|"]
     for method, seeds in sorted(methods.items()):
         for m in compared:
             means = [s["eval"][m] for s in seeds]
             low, high = bootstrap_ci(means)
             flat = [v for s in seeds for v in s["episodes"][m]]
-            lines.append(f"| {method} | {LABELS[m]} | {np.mean(means):.3f} [{low:.3f}, {high:.3f}] | "
-                         f"{iqm(flat):.3f} |" if flat else f"| {method} | {LABELS[m]} | {np.mean(means):.3f} "
-                         f"[{low:.3f}, {high:.3f}] | - |")
+            matrix = _episode_matrix(seeds, m)
+            if matrix is not None:
+                ilow, ihigh = stratified_bootstrap_ci(matrix, "iqm")
+                iqm_text = f"{iqm(flat):.3f} [{ilow:.3f}, {ihigh:.3f}]"
+            else:
+                iqm_text = f"{iqm(flat):.3f}" if flat else "-"
+            lines.append(f"| {method} | {LABELS[m]} | {np.mean(means):.3f} [{low:.3f}, {high:.3f}] | {iqm_text} |")
     pairs = [(a, b) for a, b in (comparisons or PAPER_COMPARISONS) if a in methods and b in methods]
     if pairs:
-        lines += ["", "| comparison | metric | Welch p (seeds) | P(first better) | significant at 0.05 |",
-                  "|---|---|---|---|---|"]
+        tests = []  # (pair, metric, p or None, g text, P(first better))
         for a, b in pairs:
             for m in compared:
                 ma, mb = [s["eval"][m] for s in methods[a]], [s["eval"][m] for s in methods[b]]
@@ -258,14 +273,29 @@ def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
                 fb = [v for s in methods[b] for v in s["episodes"][m]] or mb
                 better = probability_of_improvement(fb, fa) if m == "collisions" else probability_of_improvement(fa, fb)
                 if len(ma) >= 2 and len(mb) >= 2:
-                    p = welch(ma, mb)[1]
-                    mark, p_text = ("*" if p < 0.05 else ""), f"{p:.3f}"
+                    g_low, g_high = hedges_g_ci(ma, mb)
+                    tests.append((a, b, m, welch(ma, mb)[1], f"{hedges_g(ma, mb):.2f} [{g_low:.2f}, {g_high:.2f}]",
+                                  better))
                 else:
-                    mark, p_text = "", "n/a (one seed)"
-                lines.append(f"| {a} vs {b} | {LABELS[m]} | {p_text} | {better:.2f} | {mark} |")
+                    tests.append((a, b, m, None, "n/a (one seed)", better))
+        adjusted = iter(holm([t[3] for t in tests if t[3] is not None]))
+        n_tests = sum(t[3] is not None for t in tests)
+        lines += ["", "| comparison | metric | Welch p (seeds) | Holm-adjusted p | Hedges' g (seeds) [95% bootstrap CI] "
+                  "| P(first better) | significant at 0.05 (Holm) |", "|---|---|---|---|---|---|---|"]
+        for a, b, m, p, g_text, better in tests:
+            if p is None:
+                p_text = holm_text = "n/a (one seed)"
+                mark = ""
+            else:
+                p_holm = next(adjusted)
+                p_text, holm_text, mark = f"{p:.3f}", f"{p_holm:.3f}", ("*" if p_holm < 0.05 else "")
+            lines.append(f"| {a} vs {b} | {LABELS[m]} | {p_text} | {holm_text} | {g_text} | {better:.2f} | {mark} |")
+        lines.append(f"\nHolm-Bonferroni over the {n_tests} tests of this table (every pair and metric with two or more "
+                     "seeds a side): a * keeps the chance of any false claim in the table at 0.05.")
     note = ("\nP(first better): the probability that a seed x episode result of the first method is better than "
-            "one of the second (fewer collisions is better), ties counted half. Welch's test compares the seeds' "
-            "means; with few seeds read the CIs too.\n")
+            "one of the second (fewer collisions is better), ties counted half. Welch's test and Hedges' g compare the "
+            "seeds' means (g: the difference over the pooled standard deviation, positive where the first is higher, "
+            "for collisions too); with few seeds read the CIs too.\n")
     return "\n".join(lines) + "\n" + note
 
 

@@ -28,7 +28,8 @@ import yaml
 
 from gitsr.experiments.grid import (_check_address, _cli_value, _node, _one_line,
                                     check_client_storage, check_resources, fit_parser, is_folder_name, is_gpu_share,
-                                    read_config, results_location, run_watched, scratch_folder, storage_spec)
+                                    read_config, results_location, run_watched, scratch_folder, start_local_ray,
+                                    storage_spec)
 from gitsr.experiments.storage import Storage, StorageSpec, is_uri
 
 __all__ = ["SearchConfig", "run_search", "DISTRIBUTIONS"]
@@ -345,7 +346,7 @@ def run_search(cfg: SearchConfig) -> dict:
             _check_address(cfg.address)
             ray.init(address=cfg.address, log_to_driver=False)
         else:
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+            start_local_ray()
     try:
         check_resources(cfg.cpus_per_trial, cfg.gpus_per_trial)
         spec = storage_spec(cfg.location)

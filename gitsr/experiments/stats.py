@@ -1,4 +1,5 @@
-"""Statistics that can tell methods apart with few seeds (Agarwal et al., 2021, "rliable")."""
+"""Statistics that can tell methods apart with few seeds (Agarwal et al., 2021, "rliable"), and keep many
+claims at once honest (Holm, 1979)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["bootstrap_ci", "iqm", "welch", "probability_of_improvement"]
+__all__ = ["bootstrap_ci", "iqm", "welch", "probability_of_improvement", "holm", "hedges_g", "hedges_g_ci",
+           "stratified_bootstrap_ci"]
 
 
 def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_resamples: int = 10_000,
@@ -47,3 +49,78 @@ def probability_of_improvement(a: Sequence[float], b: Sequence[float]) -> float:
     """``P(X > Y) + P(X = Y) / 2`` for ``X`` from ``a`` and ``Y`` from ``b``, over every pair."""
     x, y = np.asarray(a, np.float64)[:, None], np.asarray(b, np.float64)[None, :]
     return float((x > y).mean() + 0.5 * (x == y).mean())
+
+
+def holm(pvalues: Sequence[float]) -> np.ndarray:
+    """Holm-Bonferroni adjusted p-values, in the order given: the ``k``-th smallest ``p`` (from 0) of ``m`` times
+    ``m - k``, made non-decreasing along that order and capped at 1. Rejecting where the adjusted ``p`` is below
+    ``alpha`` keeps the family-wise error rate at ``alpha`` over all ``m`` tests, under any dependence."""
+    p = np.asarray(pvalues, np.float64)
+    if p.ndim != 1 or not np.all(np.isfinite(p)) or np.any((p < 0) | (p > 1)):
+        raise ValueError(f"p-values must be a list of numbers in [0, 1], got {list(pvalues)}")
+    m, adjusted, running = p.size, np.empty(p.size), 0.0
+    for rank, i in enumerate(np.argsort(p, kind="stable")):
+        running = max(running, (m - rank) * p[i])
+        adjusted[i] = min(running, 1.0)
+    return adjusted
+
+
+def _hedges_g(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Hedges' g of the last axis of ``x`` against ``y`` (broadcast over the leading axes)."""
+    nx, ny = x.shape[-1], y.shape[-1]
+    pooled = np.sqrt(((nx - 1) * x.var(-1, ddof=1) + (ny - 1) * y.var(-1, ddof=1)) / (nx + ny - 2))
+    diff = x.mean(-1) - y.mean(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = np.where(pooled > 0, diff / np.where(pooled > 0, pooled, 1.0), np.where(diff == 0, 0.0, np.sign(diff) * np.inf))
+    return d * (1.0 - 3.0 / (4.0 * (nx + ny) - 9.0))  # the small-sample correction
+
+
+def hedges_g(a: Sequence[float], b: Sequence[float]) -> float:
+    """Hedges' g: the difference of the means over the pooled standard deviation, with the small-sample
+    correction ``1 - 3 / (4 (n_a + n_b) - 9)``. Two constant samples: 0 if equal, else +-inf."""
+    x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if len(x) < 2 or len(y) < 2:
+        raise ValueError("an effect size needs at least 2 values on each side")
+    return float(_hedges_g(x, y))
+
+
+def hedges_g_ci(a: Sequence[float], b: Sequence[float], level: float = 0.95, n_resamples: int = 10_000,
+                seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap CI of :func:`hedges_g`, each sample resampled on its own. A resample that is
+    constant on both sides gives +-inf (the interval's ends are resampled values, not interpolated)."""
+    x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    hedges_g(x, y)  # the size check
+    rng = np.random.default_rng(seed)
+    gs = _hedges_g(x[rng.integers(0, len(x), (n_resamples, len(x)))], y[rng.integers(0, len(y), (n_resamples, len(y)))])
+    alpha = (1.0 - level) / 2
+    return (float(np.quantile(gs, alpha, method="inverted_cdf")),
+            float(np.quantile(gs, 1.0 - alpha, method="inverted_cdf")))
+
+
+def stratified_bootstrap_ci(scores: Sequence[Sequence[float]], statistic: str = "mean", level: float = 0.95,
+                            n_resamples: int = 2_000, seed: int = 0) -> tuple[float, float]:
+    """rliable's stratified bootstrap CI of a statistic over a runs x episodes score matrix: each resample draws,
+    for every evaluation episode (the stratum: the same scenario for every run) on its own, the runs with
+    replacement, and computes ``statistic`` (``"mean"`` or ``"iqm"``) over all cells.
+
+    Args:
+        scores: ``(runs, episodes)``: row ``r`` is training seed ``r``'s result on each evaluation episode,
+            the episodes the same for every row.
+    """
+    x = np.asarray(scores, np.float64)
+    if x.ndim != 2 or x.size == 0:
+        raise ValueError(f"scores must be a non-empty runs x episodes matrix, got shape {x.shape}")
+    if statistic not in ("mean", "iqm"):
+        raise ValueError(f"statistic must be 'mean' or 'iqm', got {statistic!r}")
+    rng = np.random.default_rng(seed)
+    runs, episodes = x.shape
+    resampled = x[rng.integers(0, runs, (n_resamples, runs, episodes)), np.arange(episodes)]
+    flat = resampled.reshape(n_resamples, -1)
+    if statistic == "mean":
+        values = flat.mean(1)
+    else:
+        from scipy.stats import trim_mean
+
+        values = trim_mean(flat, 0.25, axis=1)
+    alpha = (1.0 - level) / 2
+    return float(np.quantile(values, alpha)), float(np.quantile(values, 1.0 - alpha))

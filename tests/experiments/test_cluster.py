@@ -233,3 +233,16 @@ def test_a_trial_of_a_killed_node_finishes_on_another_resumed(cluster):
     assert epochs == set(range(8)), epochs
     cluster.add_worker(gpus=1)  # the cluster as the fixture made it, for any later test
     cluster.wait_nodes(3)
+
+
+def test_no_address_starts_a_local_ray_beside_a_running_cluster(cluster):
+    """``address: null`` means a Ray of this process's own, over this machine's cores, even where ``RAY_ADDRESS``
+    names a running cluster (or ``ray start`` left its address file): plain ``ray.init`` would join that cluster and
+    refuse the core count."""
+    probe = ("import os, ray\nfrom gitsr.experiments.grid import start_local_ray\nstart_local_ray()\n"
+             "print(int(ray.cluster_resources()['CPU']), ray.get_runtime_context().gcs_address)\nray.shutdown()")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "RAY_ADDRESS": cluster.address})
+    assert out.returncode == 0, out.stderr[-2000:]
+    cpus, gcs = out.stdout.split()[-2:]
+    assert int(cpus) == os.cpu_count() and not gcs.endswith(f":{PORT}")  # not the cluster's (0 + 1 + 1 CPUs)

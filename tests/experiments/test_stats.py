@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from gitsr.experiments.stats import bootstrap_ci, iqm, probability_of_improvement, welch
+from gitsr.experiments.stats import (bootstrap_ci, hedges_g, hedges_g_ci, holm, iqm, probability_of_improvement,
+                                     stratified_bootstrap_ci, welch)
 
 
 def test_bootstrap_ci_of_a_constant_is_that_constant_and_covers_a_known_mean():
@@ -55,7 +56,8 @@ def test_the_report_marks_a_real_difference_and_not_a_tie():
     assert rows[("good vs bad", "success rate")].rstrip().endswith("| 1.00 | * |")
     assert rows[("good vs bad", "collisions / episode")].rstrip().endswith("| 1.00 | * |")  # fewer is better
     assert rows[("same vs bad", "success rate")].rstrip().endswith("| 0.50 |  |")  # a tie: not significant
-    assert "good | success rate | 0.910 [0.900, 0.920] | 0.900 |" in table
+    # every episode of every seed is 0.9: the IQM and its stratified CI are 0.9
+    assert "good | success rate | 0.910 [0.900, 0.920] | 0.900 [0.900, 0.900] |" in table
 
 
 def test_the_report_compares_speed_when_the_trials_have_it():
@@ -70,3 +72,76 @@ def test_the_report_compares_speed_when_the_trials_have_it():
     table = _statistics_tables({"fast": method(20.0), "slow": method(10.0)}, comparisons=[("fast", "slow")])
     row = next(line for line in table.splitlines() if line.startswith("| fast vs slow | mean CAV speed"))
     assert row.endswith("| 1.00 | * |")  # every fast result beats every slow one, and significantly
+
+
+def test_holm_adjusts_step_down_and_keeps_the_order_given():
+    # sorted: 0.005 x 4 = 0.02, 0.01 x 3 = 0.03, 0.03 x 2 = 0.06, 0.04 x 1 = 0.04 -> 0.06 (never below the one before)
+    assert holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])  # capped at 1
+    assert holm([0.02]) == pytest.approx([0.02])  # one test: unchanged
+    for bad in ([float("nan")], [1.5], [-0.1]):
+        with pytest.raises(ValueError, match="p-values"):
+            holm(bad)
+
+
+def test_holm_keeps_the_family_wise_error_rate_under_the_null():
+    """20 tests of two samples from one distribution, 400 times: the raw p finds some false difference in most
+    families, the Holm-adjusted p in about 5% of them at most."""
+    rng = np.random.default_rng(3)
+    raw = adjusted = 0
+    for _ in range(400):
+        ps = [welch(rng.normal(size=5), rng.normal(size=5))[1] for _ in range(20)]
+        raw += min(ps) < 0.05
+        adjusted += min(holm(ps)) < 0.05
+    assert raw / 400 > 0.5 and adjusted / 400 <= 0.08
+
+
+def test_hedges_g_matches_the_formula_and_its_ci_covers_it():
+    # pooled sd 1, difference -3, correction 1 - 3 / (4 * 6 - 9) = 0.8
+    assert hedges_g([1, 2, 3], [4, 5, 6]) == pytest.approx(-2.4)
+    assert hedges_g([4, 5, 6], [1, 2, 3]) == pytest.approx(2.4)
+    assert hedges_g([1, 1], [1, 1]) == 0.0 and hedges_g([2, 2], [1, 1]) == np.inf
+    low, high = hedges_g_ci([1, 2, 3, 4], [4, 5, 6, 7])
+    assert low < hedges_g([1, 2, 3, 4], [4, 5, 6, 7]) < high < 0
+    with pytest.raises(ValueError, match="at least 2"):
+        hedges_g([1.0], [1.0, 2.0])
+
+
+def test_stratified_bootstrap_resamples_seeds_within_each_episode():
+    # every seed scores the same on each episode: resampling seeds changes nothing, the CI is the point
+    same = np.tile([0.0, 1.0, 0.5, 1.0], (3, 1))
+    assert stratified_bootstrap_ci(same) == pytest.approx((0.625, 0.625))
+    # seeds differ by a constant offset: the CI of the mean spans the seeds' means' bootstrap, inside their range
+    offsets = np.array([[0.0], [1.0], [2.0]]) + np.zeros((3, 50))
+    low, high = stratified_bootstrap_ci(offsets)
+    assert 0.0 < low < 1.0 < high < 2.0
+    rng = np.random.default_rng(0)
+    covered = sum(  # N(2, 1) scores of 5 seeds x 40 episodes: the 95% intervals of the mean cover 2 about 95% of the time
+        low <= 2.0 <= high for low, high in (stratified_bootstrap_ci(rng.normal(2.0, 1.0, (5, 40)), n_resamples=500,
+                                                                      seed=k) for k in range(100)))
+    assert 0.88 <= covered / 100 <= 1.0
+    with pytest.raises(ValueError, match="runs x episodes"):
+        stratified_bootstrap_ci([1.0, 2.0])
+    with pytest.raises(ValueError, match="'mean' or 'iqm'"):
+        stratified_bootstrap_ci(same, "median")
+
+
+def test_the_report_marks_only_what_survives_holm():
+    """Two pairs that differ a little (raw p just below 0.05) and one that differs a lot: over the table's tests only
+    the large difference stays significant after Holm."""
+    from gitsr.experiments.report import _statistics_tables
+
+    def method(values):
+        return [{"seed": k, "eval": {"success_rate": v, "collisions": 0.0, "return": 1.0},
+                 "episodes": {"success_rate": [v] * 4, "collisions": [0.0] * 4, "return": [1.0] * 4}}
+                for k, v in enumerate(values)]
+
+    table = _statistics_tables({"base": method([0.50, 0.52, 0.54, 0.56]), "near": method([0.5475, 0.5675, 0.5875, 0.6075]),
+                                "far": method([0.90, 0.91, 0.92, 0.93])}, comparisons=[("near", "base"), ("far", "base")])
+    rows = {tuple(c.strip() for c in line.split("|")[1:3]): [c.strip() for c in line.split("|")[1:-1]]
+            for line in table.splitlines() if " vs " in line}
+    near, far = rows[("near vs base", "success rate")], rows[("far vs base", "success rate")]
+    assert float(near[2]) < 0.05 <= float(near[3]) and near[6] == ""  # raw significant, adjusted not
+    assert float(far[3]) < 0.05 and far[6] == "*"
+    assert float(far[4].split()[0]) > 0  # far is higher: a positive effect size
+    assert "Holm-Bonferroni over the 6 tests" in table

@@ -4,6 +4,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "evaluate_settings.py"
@@ -57,3 +58,15 @@ def test_jobs_refuse_an_experiment_without_trained_trials(script, tmp_path):
     (tmp_path / "trials" / "x-seed0").mkdir(parents=True)
     with pytest.raises(SystemExit, match="no trial with checkpoints/last.ckpt"):
         script.jobs_for(tmp_path, 7000, 10, tmp_path / "out", script.SETTINGS)
+
+
+def test_first_reach_is_the_end_of_the_first_window_at_the_threshold():
+    spec = importlib.util.spec_from_file_location("sample_efficiency", SCRIPT.with_name("sample_efficiency.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    curve = [0.0] * 5 + [1.0] * 4 + [0.0, 1.0, 1.0]
+    # windows of 4 (episodes are 1-based): 6-9 is the first all at 1.0; 5-8, three of four, the first at 0.75
+    assert module.first_reach(np.array(curve), 1.0, 4) == 9
+    assert module.first_reach(np.array(curve), 0.75, 4) == 8
+    assert module.first_reach(np.array(curve), 0.5, 20) is None  # fewer episodes than one window
+    assert module.first_reach(np.array(curve), 1.01, 4) is None

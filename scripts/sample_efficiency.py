@@ -1,0 +1,95 @@
+"""Sample efficiency of an experiment's recipes: training success against training episodes, with a 95% band
+over seeds, and per seed the first episode at which its moving average reaches a threshold.
+
+    python scripts/sample_efficiency.py runs/experiments/driver_offramp --threshold 0.95 --window 50 \
+        --output docs/results/driver_offramp/sample_efficiency.png
+
+The curves are of the training episodes (each trial's ``metrics.csv``): the policy that collected them, with
+its exploration, on training seeds, not a held-out evaluation. The band is the mean ± the 95% t-interval
+half-width over seeds of each seed's trailing moving average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def first_reach(curve: np.ndarray, threshold: float, window: int) -> int | None:
+    """The first training episode (1-based) whose trailing moving average over ``window`` full episodes reaches
+    ``threshold``; ``None`` if none does."""
+    if len(curve) < window:
+        return None
+    means = np.convolve(curve, np.ones(window) / window, mode="valid")  # means[k]: episodes k+1 .. k+window
+    hits = np.flatnonzero(means >= threshold)
+    return int(hits[0]) + window if len(hits) else None
+
+
+def t_band(runs: np.ndarray) -> np.ndarray:
+    """The 95% t-interval half-width over the rows of ``runs`` (seeds x episodes)."""
+    from scipy import stats
+
+    n = runs.shape[0]
+    if n < 2:
+        return np.zeros(runs.shape[1])
+    return stats.t.ppf(0.975, n - 1) * runs.std(0, ddof=1) / np.sqrt(n)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("experiment", type=Path)
+    parser.add_argument("--threshold", type=float, default=0.95)
+    parser.add_argument("--window", type=int, default=50)
+    parser.add_argument("--output", type=Path, default=None, help="a figure of the curves (.png)")
+    args = parser.parse_args(argv)
+    if args.window < 1:
+        raise SystemExit("--window must be at least 1")
+    from gitsr.experiments.report import _smooth, load_trials
+
+    methods = load_trials(args.experiment)
+    if not methods:
+        raise SystemExit(f"{args.experiment}: no finished trial")
+    print(f"| recipe | seeds | episodes to a moving average ({args.window}) of training success >= {args.threshold} "
+          "| per seed | success over the last 100 training episodes |")
+    print("|---|---|---|---|---|")
+    for method, seeds in sorted(methods.items()):
+        seeds = sorted(seeds, key=lambda s: s["seed"])
+        reach = [first_reach(s["curve"]["success_rate"], args.threshold, args.window) for s in seeds]
+        reached = [r for r in reach if r is not None]
+        median = f"median {int(np.median(reached))}" if len(reached) == len(reach) else \
+            f"{len(reached)} of {len(reach)} seeds reached it"
+        last = [float(s["curve"]["success_rate"][-100:].mean()) for s in seeds]
+        per_seed = ", ".join(f"{s['seed']}: {r if r is not None else 'not reached'}" for s, r in zip(seeds, reach))
+        print(f"| {method} | {len(seeds)} | {median} | {per_seed} | {np.mean(last):.3f} (min {min(last):.3f}) |")
+    if args.output is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        for method, seeds in sorted(methods.items()):
+            n = min(len(s["curve"]["success_rate"]) for s in seeds)
+            runs = np.stack([_smooth(s["curve"]["success_rate"][:n], args.window) for s in seeds])
+            mean, half = runs.mean(0), t_band(runs)
+            x = np.arange(1, n + 1)
+            (line,) = ax.plot(x, mean, label=f"{method} ({len(seeds)} seeds)")
+            ax.fill_between(x, mean - half, np.minimum(mean + half, 1.0), color=line.get_color(), alpha=0.2)
+        ax.axhline(args.threshold, color="grey", lw=0.8, ls="--")
+        ax.set_xlabel("training episode")
+        ax.set_ylabel("training success rate")
+        ax.set_title(f"moving average of {args.window}, mean and 95% band over seeds", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.output, dpi=110)
+        print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
