@@ -265,7 +265,7 @@ def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
             lines.append(f"| {method} | {LABELS[m]} | {np.mean(means):.3f} [{low:.3f}, {high:.3f}] | {iqm_text} |")
     pairs = [(a, b) for a, b in (comparisons or PAPER_COMPARISONS) if a in methods and b in methods]
     if pairs:
-        tests = []  # (pair, metric, p or None, g text, P(first better))
+        tests: list[tuple[str, str, str, float | None, str, float]] = []  # (pair, metric, p, g text, P(first better))
         for a, b in pairs:
             for m in compared:
                 ma, mb = [s["eval"][m] for s in methods[a]], [s["eval"][m] for s in methods[b]]

@@ -89,7 +89,8 @@ def hedges_g_ci(a: Sequence[float], b: Sequence[float], level: float = 0.95, n_r
     """Percentile bootstrap CI of :func:`hedges_g`, each sample resampled on its own. A resample that is
     constant on both sides gives +-inf (the interval's ends are resampled values, not interpolated)."""
     x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    hedges_g(x, y)  # the size check
+    if len(x) < 2 or len(y) < 2:
+        raise ValueError("an effect size needs at least 2 values on each side")
     rng = np.random.default_rng(seed)
     gs = _hedges_g(x[rng.integers(0, len(x), (n_resamples, len(x)))], y[rng.integers(0, len(y), (n_resamples, len(y)))])
     alpha = (1.0 - level) / 2
@@ -97,7 +98,7 @@ def hedges_g_ci(a: Sequence[float], b: Sequence[float], level: float = 0.95, n_r
             float(np.quantile(gs, 1.0 - alpha, method="inverted_cdf")))
 
 
-def stratified_bootstrap_ci(scores: Sequence[Sequence[float]], statistic: str = "mean", level: float = 0.95,
+def stratified_bootstrap_ci(scores: Sequence[Sequence[float]] | np.ndarray, statistic: str = "mean", level: float = 0.95,
                             n_resamples: int = 2_000, seed: int = 0) -> tuple[float, float]:
     """rliable's stratified bootstrap CI of a statistic over a runs x episodes score matrix: each resample draws,
     for every evaluation episode (the stratum: the same scenario for every run) on its own, the runs with
