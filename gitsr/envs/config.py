@@ -110,6 +110,12 @@ class TaskConfig:
             rule and numbers of :mod:`gitsr.envs.masking`; keep lane and decelerate always is).
             Nothing is enforced: a masked action is still executed as given. Default ``False``
             (the paper's observation, unchanged).
+        route_observation: add the key ``route`` ``(n_cavs, 2)`` float32 to the observation: for each CAV on the
+            road, what SUMO's own lane-change model plans with (its best lanes and the distance left in them),
+            by the task's geometry (the route shaping's :meth:`~gitsr.envs.task.SumoTask._route_need`): the
+            lanes it still has to cross to its goal lane over ``n_lanes``, and the distance left to where it must
+            be in that lane (its diverge; the end of the acceleration lane) over ``road_length``, clipped to
+            ``[0, 1]``; zeros for a CAV not on the road. Default ``False`` (the paper's observation, unchanged).
         network_cache: folder for built road networks (default ``$XDG_CACHE_HOME/gitsr/networks`` or
             ``~/.cache/gitsr/networks``; where that cannot be written, a folder in the temporary
             directory, with a warning).
@@ -148,6 +154,7 @@ class TaskConfig:
     cav_control: str = choice("agent", ("agent", "sumo"))
     cav_safety: str = choice("off", tuple(CAV_SAFETY_MODES))
     action_mask: bool = choice(False, (False, True))
+    route_observation: bool = choice(False, (False, True))
     network_cache: str | os.PathLike | None = None
     sumo_args: tuple[str, ...] = ()
     render_mode: str | None = choice(None, (None, "rgb_array"))
@@ -165,8 +172,8 @@ class TaskConfig:
             value = getattr(self, f.name)
             # `True in (1,)` holds and `1 in (True,)` too: the choices are compared by type as well
             if options is not None and not any(value is o or (type(value) is type(o) and value == o) for o in options):
-                if f.name == "action_mask":
-                    raise ValueError(f"action_mask must be true or false, got {value!r}")
+                if f.name in ("action_mask", "route_observation"):
+                    raise ValueError(f"{f.name} must be true or false, got {value!r}")
                 shown = [o for o in options if o is not None]
                 raise ValueError(f"{f.name} must be one of {sorted(shown) if f.name != 'sumo_backend' else shown}"
                                  f"{' (or None)' if None in options else ''}, got {value!r}")

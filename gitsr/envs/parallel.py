@@ -16,7 +16,7 @@ from gitsr.envs.highway_offramp import CavStatus, HighwayOffRampEnv
 __all__ = ["CavParallelEnv", "HighwayOffRampParallelEnv", "PER_AGENT_KEYS", "agent_name"]
 
 #: observation keys with one row per CAV (the agent gets its own row); the others are shared
-PER_AGENT_KEYS = ("agent_grid", "scene_ego", "action_mask")
+PER_AGENT_KEYS = ("agent_grid", "scene_ego", "action_mask", "route")
 
 
 def agent_name(i: int) -> str:
@@ -49,7 +49,8 @@ class CavParallelEnv(ParallelEnv):
     the env (``scene_grid``, ``features``, ``adjacency``, ``vehicle_mask``, ``cav_mask``,
     ``agent_mask``) and ``agent_index`` = ``i``, its slot in ``features``/``adjacency``; from an
     env built with ``action_mask=True`` also its own ``action_mask`` ``(9,)`` int8 (1 = allowed),
-    PettingZoo's convention for masked policies.
+    PettingZoo's convention for masked policies; from one built with ``route_observation=True`` its own
+    ``route`` ``(2,)``.
 
     **Action** ``Discrete(9)``, the env's per-CAV action. ``step`` needs an action for every
     agent in ``agents``; actions of agents of ``possible_agents`` that have left (or never

@@ -127,9 +127,13 @@ class SumoTask(gym.Env):
         self.geometry = geometry
         self.observation = SceneObservation(geometry, self.n_vehicles, self.n_cav_types)
         self.observation_space = self.observation.space
-        if self.masks_actions:  # the observation keeps its keys and values; the mask is one more key
-            self.observation_space = spaces.Dict({**self.observation.space.spaces,
-                                                  "action_mask": spaces.Box(0, 1, (self.n_cavs, N_ACTIONS), np.int8)})
+        extra: dict[str, spaces.Space] = {}  # the observation keeps its keys and values; these are more keys
+        if self.masks_actions:
+            extra["action_mask"] = spaces.Box(0, 1, (self.n_cavs, N_ACTIONS), np.int8)
+        if self.config.route_observation:
+            extra["route"] = spaces.Box(0.0, 1.0, (self.n_cavs, 2), np.float32)
+        if extra:
+            self.observation_space = spaces.Dict({**self.observation.space.spaces, **extra})
         self.action_space = spaces.MultiDiscrete(np.full(self.n_cavs, N_ACTIONS, np.int64))
         self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.step_length}
         self._renderer = self._make_renderer() if self.render_mode == "rgb_array" else None
@@ -422,7 +426,20 @@ class SumoTask(gym.Env):
         if self.masks_actions:
             obs["action_mask"] = self.allowed_actions()
             self._mask = obs["action_mask"].copy()  # the caller's array may be changed in place
+        if self.config.route_observation:
+            obs["route"] = self.route_observation()
         return obs
+
+    def route_observation(self) -> np.ndarray:
+        """``(n_cavs, 2)`` float32, the observation's ``route`` (``route_observation=True``): per CAV on the road
+        the lanes still to cross to its goal lane over ``n_lanes`` and the distance left to where it must be in
+        it over ``road_length``, each clipped to ``[0, 1]`` (:meth:`_route_need`); zeros off the road."""
+        lanes, dist = self._route_need()
+        out = np.stack([np.asarray(lanes, np.float64) / self.network.n_lanes,
+                        np.asarray(dist, np.float64) / self.config.road_length], axis=1)
+        out = np.clip(np.nan_to_num(out, posinf=1.0), 0.0, 1.0)  # no lane to cross: an infinite distance
+        out[~self._state.present[:self.n_cavs]] = 0.0
+        return out.astype(np.float32)
 
     def allowed_actions(self) -> np.ndarray:
         """``(n_cavs, 9)`` int8: which actions each CAV may take now (:func:`gitsr.envs.masking.action_mask`:

@@ -14,7 +14,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-__all__ = ["GridBranch", "GraphBranch", "FeatureListBranch"]
+__all__ = ["GridBranch", "GraphBranch", "FeatureListBranch", "VectorBranch"]
 
 
 def _check_width(encoder: nn.Module, width: int, what: str) -> None:
@@ -106,3 +106,32 @@ class FeatureListBranch(nn.Module):
         tokens = torch.cat([x[:, :C], x.reshape(B, 1, V * F).expand(B, C, V * F)], dim=-1)
         _check_width(self.encoder, tokens.shape[-1], "FeatureListBranch")
         return self.encoder(tokens, mask)
+
+
+class VectorBranch(nn.Module):
+    """A per-CAV vector of the observation, ``obs[key]`` ``(B, C, D)``, through a token encoder: e.g. the route
+    (``route_observation=True``: lanes still to cross, distance left) beside GITSR's branches.
+
+    Args:
+        key: the observation key (default ``"route"``).
+        encoder: a token encoder, ``encoder(tokens (B, C, D), mask (B, C))``, with ``out_dim``
+            (e.g. :class:`~gitsr.encoders.TokenMLP`).
+
+    Shapes:
+        - **input:** ``obs[key]`` ``(B, C, D)``, ``obs["agent_mask"]`` ``(B, C)``
+        - **output:** ``(B, C, out_dim)``
+    """
+
+    def __init__(self, encoder: nn.Module, key: str = "route") -> None:
+        super().__init__()
+        self.encoder, self.key = encoder, key
+        self.out_dim = encoder.out_dim
+        self.obs_keys = (key, "agent_mask")
+
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
+        if self.key not in obs:
+            raise KeyError(f"VectorBranch reads the observation key {self.key!r}, which this observation lacks "
+                           f"(it has {sorted(obs)}); for 'route' set the env's route_observation: true")
+        tokens = obs[self.key].float()
+        _check_width(self.encoder, tokens.shape[-1], f"VectorBranch(key={self.key!r})")
+        return self.encoder(tokens, obs["agent_mask"])

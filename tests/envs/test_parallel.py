@@ -115,6 +115,16 @@ def test_each_agent_gets_its_own_action_mask(make_parallel_env):
         np.testing.assert_array_equal(view["action_mask"], full[view["agent_index"]])
 
 
+def test_each_agent_gets_its_own_route_row(make_parallel_env):
+    env = make_parallel_env(route_observation=True)
+    obs, _ = env.reset(seed=5)
+    full = env.env.route_observation()  # the wrapped task env's (n_cavs, 2)
+    assert obs
+    for agent, view in obs.items():
+        assert view["route"].shape == (2,) and env.observation_space(agent).contains(view)
+        np.testing.assert_array_equal(view["route"], full[view["agent_index"]])
+
+
 def test_every_info_has_the_same_keys_and_types_at_reset_and_at_every_step(make_parallel_env):
     """Libraries build their specs from the reset's infos (TorchRL): no key may come or go later, no
     type change; the metrics are there every step, the episode's own in the last one."""

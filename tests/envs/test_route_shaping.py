@@ -84,3 +84,40 @@ def test_the_success_term_is_every_tasks(make_merge_env):
         done = terminated or truncated
     assert env.reward.weights["success"] == 50.0
     assert paid == info["metrics"]["success_rate"] * env.n_cavs and paid > 0
+
+
+def test_the_route_observation_is_the_lanes_and_distance_left_on_hand_built_scenes(make_env, make_merge_env):
+    env = make_env(cav_exits=[1, 1, 2, 1], route_observation=True)  # exits at 250 and 370 m, 3 lanes, road 400 m
+    scene(env, [(0, 150.0, 2), (1, 200.0, 0), (2, 380.0, 1)])
+    route = env.route_observation()
+    assert route.dtype == np.float32 and route.shape == (4, 2)
+    # CAV 0: 2 of 3 lanes, 100 m of 400 left; CAV 1: in lane 0, 50 m left; CAV 2 past its diverge: the most lanes
+    # (2), no distance left; CAV 3 not on the road
+    assert route.tolist() == [pytest.approx([2 / 3, 0.25]), pytest.approx([0.0, 0.125]), pytest.approx([2 / 3, 0.0]),
+                              [0.0, 0.0]]
+    merge = make_merge_env(n_cavs=4, route_observation=True)  # CAVs 0, 1 start on the ramp
+    end = merge.network.accel_end
+    scene(merge, [(0, end - 40.0, 0), (2, end - 40.0, 1)])
+    route = merge.route_observation()
+    length = merge.config.road_length
+    # a ramp CAV before the end of the acceleration lane: one lane; a main-road CAV: none; both 40 m before that end
+    assert route.tolist() == [pytest.approx([1 / merge.network.n_lanes, 40.0 / length]), [0.0, 0.0],
+                              pytest.approx([0.0, 40.0 / length]), [0.0, 0.0]]
+
+
+@pytest.mark.parametrize("env_id", [gitsr.ENV_ID, gitsr.MERGE_ENV_ID])
+def test_the_route_observation_is_in_its_space_through_an_episode(env_id):
+    env = make(env_id, route_observation=True, max_episode_steps=30)
+    try:
+        obs, _ = env.reset(seed=3)
+        assert "route" not in make(env_id).observation_space.spaces  # off by default: the paper's observation
+        seen = []
+        for _ in range(30):
+            assert env.observation_space.contains(obs)
+            seen.append(obs["route"].copy())
+            obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                break
+        assert np.any(np.stack(seen) > 0)  # it carries something
+    finally:
+        env.close()

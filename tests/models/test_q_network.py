@@ -135,3 +135,18 @@ def test_a_recipe_selects_the_dueling_head_by_class_path(tmp_path):
     assert cli.model(obs_batch(2)).shape == (2, 4, 9)
     with pytest.raises(ValueError, match="the head gives 5 actions"):
         QNetwork([FeatureListBranch(TokenMLP())], head=DuelingHead(n_actions=5))
+
+
+def test_vector_branch_embeds_a_per_cav_key_and_names_a_missing_one():
+    from gitsr.encoders import TokenMLP
+    from gitsr.models import VectorBranch
+
+    branch = VectorBranch(TokenMLP(in_dim=2, hidden_dims=[8], out_dim=4))
+    obs = {"route": torch.rand(3, 5, 2), "agent_mask": torch.tensor([[1, 1, 0, 1, 0]] * 3)}
+    out = branch(obs)
+    assert out.shape == (3, 5, 4) and branch.obs_keys == ("route", "agent_mask")
+    assert torch.all(out[:, 2] == 0) and torch.all(out[:, 4] == 0)  # absent CAVs
+    with pytest.raises(KeyError, match="route_observation: true"):
+        branch({"agent_mask": obs["agent_mask"]})
+    with pytest.raises(ValueError, match="in_dim: 3"):
+        VectorBranch(TokenMLP(in_dim=2, out_dim=4))({"route": torch.rand(1, 5, 3), "agent_mask": obs["agent_mask"][:1]})
