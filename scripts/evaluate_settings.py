@@ -38,7 +38,13 @@ SETTINGS: dict[str, dict[str, Any]] = {
 }
 TASK_REWARD = {"w_success": 0.0, "w_route": 0.0}
 REFERENCES = ("sumo", "keep", "random")
-STATUS = {1: "still driving at truncation", 3: "collided", 4: "missed its goal"}
+#: the failures of a CAV that is in the episode (CavStatus codes; ABSENT CAVs are not counted, EXITED succeeded)
+STATUS = {0: "never departed", 1: "still driving at truncation", 3: "collided", 4: "missed its goal"}
+ABSENT = 5
+#: the checkpoint's env arguments the references do not take: the learned system's own (what it observes, its
+#: safety layer, its training reward) and where files go; what is left (the traffic) is the references' task too
+NOT_FOR_REFERENCES = ("action_mask", "route_observation", "cav_safety", "w_success", "w_route", "route_gamma",
+                      "route_horizon", "network_cache", "render_mode", "sumo_backend")
 
 
 def slug(text: str) -> str:
@@ -79,12 +85,33 @@ def run_one(job: dict[str, Any]) -> str:
     finally:
         env.close()
     out = {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, "seed": job["seed"],
-           "episodes": job["episodes"], "setting": job["setting"], "per_episode": episodes}
+           "episodes": job["episodes"], "setting": job["setting"], "job": identity(job), "per_episode": episodes}
     tmp = job["output"] + ".tmp"
     with open(tmp, "w") as f:
         json.dump(out, f)
     os.replace(tmp, job["output"])
     return job["output"]
+
+
+def identity(job: dict[str, Any]) -> dict[str, Any]:
+    """What an evaluation's result depends on: a result on disk is reused only where this is the same."""
+    ident = {k: job.get(k) for k in ("policy", "checkpoint", "env_id", "env_kwargs", "seed", "episodes")}
+    if job.get("checkpoint"):
+        stat = os.stat(job["checkpoint"])
+        ident["checkpoint_stat"] = [stat.st_size, stat.st_mtime_ns]
+    return ident
+
+
+def reusable(job: dict[str, Any]) -> bool:
+    """Whether ``job``'s output exists from this very evaluation; one from another is refused, not reused."""
+    path = Path(job["output"])
+    if not path.exists():
+        return False
+    found = json.loads(path.read_text()).get("job")
+    if found != json.loads(json.dumps(identity(job))):
+        raise SystemExit(f"{path} holds another evaluation ({found}, not {identity(job)}): delete it or choose "
+                         "another --output")
+    return True
 
 
 def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings: dict[str, dict]) -> list[dict]:
@@ -93,7 +120,12 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings:
         raise SystemExit(f"{experiment}: no trial with checkpoints/last.ckpt")
     from gitsr.evaluation import resolve_policy
 
-    env_id = resolve_policy(checkpoint=str(trials[0] / "checkpoints" / "last.ckpt")).env_id  # the references' task
+    trained = resolve_policy(checkpoint=str(trials[0] / "checkpoints" / "last.ckpt"))  # the references' task
+    env_id = trained.env_id
+    traffic = {k: v for k, v in trained.env_kwargs.items() if k not in NOT_FOR_REFERENCES}
+    names = [slug(setting) for setting in settings]
+    if len(set(names)) != len(names):
+        raise SystemExit(f"settings {list(settings)} give the same file name twice ({names}): rename one")
     jobs = []
     for setting, kwargs in settings.items():
         env_kwargs = {**TASK_REWARD, **kwargs}
@@ -103,7 +135,7 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings:
                          "output": str(output / f"{slug(setting)}--{t.name}.json")})
         if kwargs.get("cav_safety") == "off":
             continue  # the references have no shield to take off: their "default" row stands
-        ref_kwargs = {k: v for k, v in env_kwargs.items() if k not in TASK_REWARD}
+        ref_kwargs = {**traffic, **{k: v for k, v in env_kwargs.items() if k not in TASK_REWARD}}
         for ref in REFERENCES:
             jobs.append({"policy": ref, "env_id": env_id, "env_kwargs": ref_kwargs, "seed": seed, "episodes": episodes,
                          "setting": setting, "trial": ref, "output": str(output / f"{slug(setting)}--{ref}.json")})
@@ -117,7 +149,7 @@ def fmt(values: list[float], digits: int) -> str:
     return f"{a.mean():.{digits}f} ± {a.std(ddof=1):.{digits}f}"
 
 
-def summarise(output: Path, jobs: list[dict]) -> str:
+def summarise(jobs: list[dict]) -> str:
     from gitsr.experiments.stats import bootstrap_ci
 
     rows: dict[str, dict[str, list[dict]]] = {}
@@ -145,6 +177,8 @@ def summarise(output: Path, jobs: list[dict]) -> str:
                 for r in results:
                     for e in r["per_episode"]:
                         for status, goal in zip(e["cav_status"], e["cav_goal"]):
+                            if status == ABSENT:
+                                continue
                             counts[(goal, "CAVs")] = counts.get((goal, "CAVs"), 0) + 1
                             if status in STATUS:
                                 counts[(goal, STATUS[status])] = counts.get((goal, STATUS[status]), 0) + 1
@@ -173,12 +207,12 @@ def main(argv: list[str] | None = None) -> int:
     check_seeds(args.seed, args.episodes)
     args.output.mkdir(parents=True, exist_ok=True)
     jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS)
-    todo = [j for j in jobs if not Path(j["output"]).exists()]
+    todo = [j for j in jobs if not reusable(j)]
     print(f"{len(jobs)} evaluations, {len(todo)} to run", flush=True)
     with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:
         for done in pool.map(run_one, todo):
             print("done", done, flush=True)
-    summary = summarise(args.output, jobs)
+    summary = summarise(jobs)
     (args.output / "summary.md").write_text(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, "
                                             f"{args.experiment}\n\n" + summary)
     print(summary)

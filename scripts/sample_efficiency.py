@@ -23,8 +23,9 @@ def first_reach(curve: np.ndarray, threshold: float, window: int) -> int | None:
     ``threshold``; ``None`` if none does."""
     if len(curve) < window:
         return None
-    means = np.convolve(curve, np.ones(window) / window, mode="valid")  # means[k]: episodes k+1 .. k+window
-    hits = np.flatnonzero(means >= threshold)
+    # sums, not means of 1/window steps, with a tolerance: 8 of 10 must reach 0.8 despite rounding
+    sums = np.convolve(np.asarray(curve, np.float64), np.ones(window), mode="valid")  # episodes k+1 .. k+window
+    hits = np.flatnonzero(sums >= threshold * window - 1e-9)
     return int(hits[0]) + window if len(hits) else None
 
 
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.window < 1:
         raise SystemExit("--window must be at least 1")
-    from gitsr.experiments.report import _smooth, load_trials
+    from gitsr.experiments.report import load_trials
 
     methods = load_trials(args.experiment)
     if not methods:
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         seeds = sorted(seeds, key=lambda s: s["seed"])
         reach = [first_reach(s["curve"]["success_rate"], args.threshold, args.window) for s in seeds]
         reached = [r for r in reach if r is not None]
-        median = f"median {int(np.median(reached))}" if len(reached) == len(reach) else \
+        median = f"median {np.median(reached):g}" if len(reached) == len(reach) else \
             f"{len(reached)} of {len(reach)} seeds reached it"
         last = [float(s["curve"]["success_rate"][-100:].mean()) for s in seeds]
         per_seed = ", ".join(f"{s['seed']}: {r if r is not None else 'not reached'}" for s, r in zip(seeds, reach))
@@ -73,11 +74,16 @@ def main(argv: list[str] | None = None) -> int:
         fig, ax = plt.subplots(figsize=(6, 3.6))
         for method, seeds in sorted(methods.items()):
             n = min(len(s["curve"]["success_rate"]) for s in seeds)
-            runs = np.stack([_smooth(s["curve"]["success_rate"][:n], args.window) for s in seeds])
+            if n < args.window:
+                continue
+            # the means of full windows, as first_reach reads them: episode k shows episodes k - window + 1 .. k
+            runs = np.stack([np.convolve(s["curve"]["success_rate"][:n], np.ones(args.window) / args.window, "valid")
+                             for s in seeds])
             mean, half = runs.mean(0), t_band(runs)
-            x = np.arange(1, n + 1)
+            x = np.arange(args.window, n + 1)
             (line,) = ax.plot(x, mean, label=f"{method} ({len(seeds)} seeds)")
-            ax.fill_between(x, mean - half, np.minimum(mean + half, 1.0), color=line.get_color(), alpha=0.2)
+            ax.fill_between(x, np.maximum(mean - half, 0.0), np.minimum(mean + half, 1.0), color=line.get_color(),
+                            alpha=0.2)
         ax.axhline(args.threshold, color="grey", lw=0.8, ls="--")
         ax.set_xlabel("training episode")
         ax.set_ylabel("training success rate")

@@ -113,9 +113,9 @@ class TaskConfig:
         route_observation: add the key ``route`` ``(n_cavs, 2)`` float32 to the observation: for each CAV on the
             road, what SUMO's own lane-change model plans with (its best lanes and the distance left in them),
             by the task's geometry (the route shaping's :meth:`~gitsr.envs.task.SumoTask._route_need`): the
-            lanes it still has to cross to its goal lane over ``n_lanes``, and the distance left to where it must
-            be in that lane (its diverge; the end of the acceleration lane) over ``road_length``, clipped to
-            ``[0, 1]``; zeros for a CAV not on the road. Default ``False`` (the paper's observation, unchanged).
+            lanes it still has to cross to its goal lane over ``max(n_lanes - 1, 1)``, and the distance left to the
+            task's point of no return (its diverge; the end of the acceleration lane, for every CAV) over
+            ``road_length``, clipped to ``[0, 1]``; zeros for a CAV not on the road. Default ``False`` (the paper's observation, unchanged).
         network_cache: folder for built road networks (default ``$XDG_CACHE_HOME/gitsr/networks`` or
             ``~/.cache/gitsr/networks``; where that cannot be written, a folder in the temporary
             directory, with a warning).

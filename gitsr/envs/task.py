@@ -432,10 +432,11 @@ class SumoTask(gym.Env):
 
     def route_observation(self) -> np.ndarray:
         """``(n_cavs, 2)`` float32, the observation's ``route`` (``route_observation=True``): per CAV on the road
-        the lanes still to cross to its goal lane over ``n_lanes`` and the distance left to where it must be in
-        it over ``road_length``, each clipped to ``[0, 1]`` (:meth:`_route_need`); zeros off the road."""
+        the lanes still to cross to its goal lane over ``max(n_lanes - 1, 1)`` (the most there can be) and the
+        distance left to the task's point of no return over ``road_length`` (:meth:`_route_need`: the CAV's diverge;
+        the end of the acceleration lane, for every CAV), each clipped to ``[0, 1]``; zeros off the road."""
         lanes, dist = self._route_need()
-        out = np.stack([np.asarray(lanes, np.float64) / self.network.n_lanes,
+        out = np.stack([np.asarray(lanes, np.float64) / max(self.network.n_lanes - 1, 1),
                         np.asarray(dist, np.float64) / self.config.road_length], axis=1)
         out = np.clip(np.nan_to_num(out, posinf=1.0), 0.0, 1.0)  # no lane to cross: an infinite distance
         out[~self._state.present[:self.n_cavs]] = 0.0

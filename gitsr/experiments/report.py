@@ -25,8 +25,9 @@ PAPER_COMPARISONS = [("gitsr", "madqn"), ("gitsr", "madqn_transformer"), ("madqn
                      *ABLATION_PAIRS.items()]
 COMPARED = ("success_rate", "collisions", "mean_speed", "return")
 # env arguments that change what a policy observes, where files go or how SUMO is reached, not the task it is
-# scored on: an ablation without action masks (action_mask) is evaluated on the same task as its full recipe
-NOT_THE_TASK = ("action_mask", "network_cache", "render_mode", "sumo_backend")
+# scored on: an ablation without action masks (action_mask) is evaluated on the same task as its full recipe, a
+# recipe that observes the route (route_observation) on the same task as one that does not
+NOT_THE_TASK = ("action_mask", "route_observation", "network_cache", "render_mode", "sumo_backend")
 
 
 def _damaged(path: Path, why: str) -> ValueError:
@@ -240,16 +241,17 @@ def _episode_matrix(seeds: list[dict], metric: str) -> np.ndarray | None:
 
 def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
     """Per method: the mean over seeds with its 95% bootstrap CI, and the IQM over every seed x episode result
-    with its 95% stratified-bootstrap CI (rliable's: the seeds resampled within each evaluation episode). Per
-    compared pair and metric (together, the claims table): Welch's p over the seeds' means, the same p
-    Holm-adjusted over every test of the table, Hedges' g over the seeds' means with its bootstrap CI, and the
-    probability of improvement over seed x episode results; ``*`` where the Holm-adjusted p < 0.05."""
+    with its 95% two-way bootstrap CI (:func:`~gitsr.experiments.stats.stratified_bootstrap_ci`: seeds and
+    evaluation episodes both resampled). Per compared pair and metric (together, the claims table): Welch's p over
+    the seeds' means, the same p Holm-adjusted over every test of the table, Hedges' g over the seeds' means with
+    its bootstrap CI (from 3 seeds a side), and the probability of improvement over seed x episode results; ``*``
+    where the Holm-adjusted p < 0.05. A p that is not a number (NaN results) is shown and not in the family."""
     from gitsr.experiments.stats import (bootstrap_ci, hedges_g, hedges_g_ci, holm, iqm, probability_of_improvement,
                                          stratified_bootstrap_ci, welch)
 
     # the compared metrics every trial has (an evaluation always has all four; hand-made data may not)
     compared = [m for m in COMPARED if all(m in s["eval"] for seeds in methods.values() for s in seeds)]
-    lines = ["| method | metric | mean over seeds [95% bootstrap CI] | IQM over seed x episode [95% stratified "
+    lines = ["| method | metric | mean over seeds [95% bootstrap CI] | IQM over seed x episode [95% seed x episode "
              "bootstrap CI] |", "|---|---|---|---|"]
     for method, seeds in sorted(methods.items()):
         for m in compared:
@@ -273,25 +275,31 @@ def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
                 fb = [v for s in methods[b] for v in s["episodes"][m]] or mb
                 better = probability_of_improvement(fb, fa) if m == "collisions" else probability_of_improvement(fa, fb)
                 if len(ma) >= 2 and len(mb) >= 2:
-                    g_low, g_high = hedges_g_ci(ma, mb)
-                    tests.append((a, b, m, welch(ma, mb)[1], f"{hedges_g(ma, mb):.2f} [{g_low:.2f}, {g_high:.2f}]",
-                                  better))
+                    g_text = f"{hedges_g(ma, mb):.2f}"
+                    if min(len(ma), len(mb)) >= 3:  # with 2 a side a quarter of the resamples are constant: inf
+                        g_low, g_high = hedges_g_ci(ma, mb)
+                        g_text += f" [{g_low:.2f}, {g_high:.2f}]"
+                    tests.append((a, b, m, welch(ma, mb)[1], g_text, better))
                 else:
                     tests.append((a, b, m, None, "n/a (one seed)", better))
-        adjusted = iter(holm([t[3] for t in tests if t[3] is not None]))
-        n_tests = sum(t[3] is not None for t in tests)
+        family = [t[3] for t in tests if t[3] is not None and np.isfinite(t[3])]
+        adjusted = iter(holm(family))
+        n_tests = len(family)
         lines += ["", "| comparison | metric | Welch p (seeds) | Holm-adjusted p | Hedges' g (seeds) [95% bootstrap CI] "
                   "| P(first better) | significant at 0.05 (Holm) |", "|---|---|---|---|---|---|---|"]
         for a, b, m, p, g_text, better in tests:
             if p is None:
                 p_text = holm_text = "n/a (one seed)"
                 mark = ""
+            elif not np.isfinite(p):
+                p_text, holm_text, mark = f"{p}", "n/a", ""
             else:
                 p_holm = next(adjusted)
                 p_text, holm_text, mark = f"{p:.3f}", f"{p_holm:.3f}", ("*" if p_holm < 0.05 else "")
             lines.append(f"| {a} vs {b} | {LABELS[m]} | {p_text} | {holm_text} | {g_text} | {better:.2f} | {mark} |")
-        lines.append(f"\nHolm-Bonferroni over the {n_tests} tests of this table (every pair and metric with two or more "
-                     "seeds a side): a * keeps the chance of any false claim in the table at 0.05.")
+        if n_tests:
+            lines.append(f"\nHolm-Bonferroni over the {n_tests} tests of this table (every pair and metric with two or "
+                         "more seeds a side): a * keeps the chance of any false claim in the table at 0.05.")
     note = ("\nP(first better): the probability that a seed x episode result of the first method is better than "
             "one of the second (fewer collisions is better), ties counted half. Welch's test and Hedges' g compare the "
             "seeds' means (g: the difference over the pooled standard deviation, positive where the first is higher, "

@@ -98,15 +98,17 @@ def hedges_g_ci(a: Sequence[float], b: Sequence[float], level: float = 0.95, n_r
             float(np.quantile(gs, 1.0 - alpha, method="inverted_cdf")))
 
 
-def stratified_bootstrap_ci(scores: Sequence[Sequence[float]] | np.ndarray, statistic: str = "mean", level: float = 0.95,
-                            n_resamples: int = 2_000, seed: int = 0) -> tuple[float, float]:
-    """rliable's stratified bootstrap CI of a statistic over a runs x episodes score matrix: each resample draws,
-    for every evaluation episode (the stratum: the same scenario for every run) on its own, the runs with
-    replacement, and computes ``statistic`` (``"mean"`` or ``"iqm"``) over all cells.
+def stratified_bootstrap_ci(scores: Sequence[Sequence[float]] | np.ndarray, statistic: str = "mean",
+                            level: float = 0.95, n_resamples: int = 2_000, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap CI of a statistic over a runs x episodes score matrix whose two factors are crossed: row
+    ``r`` is training seed ``r``, column ``e`` the same evaluation episode (scenario) for every row. Each resample
+    draws the rows (seeds) and, on its own, the columns (episodes) with replacement, and computes ``statistic``
+    (``"mean"`` or ``"iqm"``) over the resampled matrix: the interval carries the spread between seeds and the spread
+    between scenarios. rliable's stratified bootstrap resamples runs within each task of a suite; with one task its
+    strata would be single scenarios, which would pull each seed's row apart and drop the between-seed spread.
 
     Args:
-        scores: ``(runs, episodes)``: row ``r`` is training seed ``r``'s result on each evaluation episode,
-            the episodes the same for every row.
+        scores: ``(runs, episodes)``.
     """
     x = np.asarray(scores, np.float64)
     if x.ndim != 2 or x.size == 0:
@@ -115,8 +117,9 @@ def stratified_bootstrap_ci(scores: Sequence[Sequence[float]] | np.ndarray, stat
         raise ValueError(f"statistic must be 'mean' or 'iqm', got {statistic!r}")
     rng = np.random.default_rng(seed)
     runs, episodes = x.shape
-    resampled = x[rng.integers(0, runs, (n_resamples, runs, episodes)), np.arange(episodes)]
-    flat = resampled.reshape(n_resamples, -1)
+    rows = rng.integers(0, runs, (n_resamples, runs, 1))
+    cols = rng.integers(0, episodes, (n_resamples, 1, episodes))
+    flat = x[rows, cols].reshape(n_resamples, -1)
     if statistic == "mean":
         values = flat.mean(1)
     else:

@@ -91,9 +91,9 @@ def test_the_route_observation_is_the_lanes_and_distance_left_on_hand_built_scen
     scene(env, [(0, 150.0, 2), (1, 200.0, 0), (2, 380.0, 1)])
     route = env.route_observation()
     assert route.dtype == np.float32 and route.shape == (4, 2)
-    # CAV 0: 2 of 3 lanes, 100 m of 400 left; CAV 1: in lane 0, 50 m left; CAV 2 past its diverge: the most lanes
-    # (2), no distance left; CAV 3 not on the road
-    assert route.tolist() == [pytest.approx([2 / 3, 0.25]), pytest.approx([0.0, 0.125]), pytest.approx([2 / 3, 0.0]),
+    # CAV 0: 2 lanes of the 2 there can be, 100 m of 400 left; CAV 1: in lane 0, 50 m left; CAV 2 past its
+    # diverge: the most lanes, no distance left; CAV 3 not on the road
+    assert route.tolist() == [pytest.approx([1.0, 0.25]), pytest.approx([0.0, 0.125]), pytest.approx([1.0, 0.0]),
                               [0.0, 0.0]]
     merge = make_merge_env(n_cavs=4, route_observation=True)  # CAVs 0, 1 start on the ramp
     end = merge.network.accel_end
@@ -101,7 +101,7 @@ def test_the_route_observation_is_the_lanes_and_distance_left_on_hand_built_scen
     route = merge.route_observation()
     length = merge.config.road_length
     # a ramp CAV before the end of the acceleration lane: one lane; a main-road CAV: none; both 40 m before that end
-    assert route.tolist() == [pytest.approx([1 / merge.network.n_lanes, 40.0 / length]), [0.0, 0.0],
+    assert route.tolist() == [pytest.approx([1 / (merge.network.n_lanes - 1), 40.0 / length]), [0.0, 0.0],
                               pytest.approx([0.0, 40.0 / length]), [0.0, 0.0]]
 
 

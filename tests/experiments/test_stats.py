@@ -56,7 +56,7 @@ def test_the_report_marks_a_real_difference_and_not_a_tie():
     assert rows[("good vs bad", "success rate")].rstrip().endswith("| 1.00 | * |")
     assert rows[("good vs bad", "collisions / episode")].rstrip().endswith("| 1.00 | * |")  # fewer is better
     assert rows[("same vs bad", "success rate")].rstrip().endswith("| 0.50 |  |")  # a tie: not significant
-    # every episode of every seed is 0.9: the IQM and its stratified CI are 0.9
+    # every episode of every seed is 0.9: the IQM and its CI are 0.9
     assert "good | success rate | 0.910 [0.900, 0.920] | 0.900 [0.900, 0.900] |" in table
 
 
@@ -107,19 +107,24 @@ def test_hedges_g_matches_the_formula_and_its_ci_covers_it():
         hedges_g([1.0], [1.0, 2.0])
 
 
-def test_stratified_bootstrap_resamples_seeds_within_each_episode():
-    # every seed scores the same on each episode: resampling seeds changes nothing, the CI is the point
+def test_the_seed_x_episode_bootstrap_keeps_the_spread_between_seeds():
+    # every seed scores the same on each episode: only the episodes vary
     same = np.tile([0.0, 1.0, 0.5, 1.0], (3, 1))
-    assert stratified_bootstrap_ci(same) == pytest.approx((0.625, 0.625))
-    # seeds differ by a constant offset: the CI of the mean spans the seeds' means' bootstrap, inside their range
+    low, high = stratified_bootstrap_ci(same)
+    assert low < 0.625 < high and stratified_bootstrap_ci(np.full((3, 4), 0.7)) == pytest.approx((0.7, 0.7))
+    # seeds differ by a constant offset (0, 1, 2) on 50 identical episodes: the interval is that of a mean of 3
+    # seeds resampled, nearly the whole range between them (resampling each episode's seed on its own would give
+    # about [0.87, 1.13])
     offsets = np.array([[0.0], [1.0], [2.0]]) + np.zeros((3, 50))
     low, high = stratified_bootstrap_ci(offsets)
-    assert 0.0 < low < 1.0 < high < 2.0
+    assert low <= 0.34 and high >= 1.66
     rng = np.random.default_rng(0)
-    covered = sum(  # N(2, 1) scores of 5 seeds x 40 episodes: the 95% intervals of the mean cover 2 about 95% of the time
-        low <= 2.0 <= high for low, high in (stratified_bootstrap_ci(rng.normal(2.0, 1.0, (5, 40)), n_resamples=500,
-                                                                      seed=k) for k in range(100)))
-    assert 0.88 <= covered / 100 <= 1.0
+    covered = 0
+    for k in range(100):  # seed effects N(0, 1) and episode effects N(0, 1) around 2, 8 seeds x 40 episodes
+        scores = 2.0 + rng.normal(size=(8, 1)) + rng.normal(size=(1, 40)) + 0.3 * rng.normal(size=(8, 40))
+        low, high = stratified_bootstrap_ci(scores, n_resamples=500, seed=k)
+        covered += low <= 2.0 <= high
+    assert 0.75 <= covered / 100 <= 1.0  # percentile intervals of few seeds cover a little less than 95%
     with pytest.raises(ValueError, match="runs x episodes"):
         stratified_bootstrap_ci([1.0, 2.0])
     with pytest.raises(ValueError, match="'mean' or 'iqm'"):
@@ -145,3 +150,17 @@ def test_the_report_marks_only_what_survives_holm():
     assert float(far[3]) < 0.05 and far[6] == "*"
     assert float(far[4].split()[0]) > 0  # far is higher: a positive effect size
     assert "Holm-Bonferroni over the 6 tests" in table
+
+
+def test_a_p_that_is_not_a_number_is_shown_and_left_out_of_the_family():
+    from gitsr.experiments.report import _statistics_tables
+
+    def method(values):
+        return [{"seed": k, "eval": {"success_rate": v, "collisions": 0.0, "return": 1.0},
+                 "episodes": {"success_rate": [v], "collisions": [0.0], "return": [1.0]}} for k, v in enumerate(values)]
+
+    table = _statistics_tables({"a": method([0.5, float("nan"), 0.7]), "b": method([0.1, 0.2, 0.3])},
+                               comparisons=[("a", "b")])
+    row = next(line for line in table.splitlines() if line.startswith("| a vs b | success rate"))
+    assert "| nan | n/a |" in row
+    assert "Holm-Bonferroni over the 2 tests" in table  # collisions and return; not the NaN one

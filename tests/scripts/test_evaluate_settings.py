@@ -36,10 +36,12 @@ def test_the_table_averages_runs_and_the_failures_count_cavs_by_goal_and_status(
             episode(1.0, 0, 20.0, [2, 2], goals, replaced=2), episode(0.5, 1, 18.0, [2, 3], goals)])},
         {"checkpoint": "b", "trial": "driver-seed1", "setting": "default", "output": write(tmp_path / "b.json", [
             episode(0.5, 0, 16.0, [4, 2], goals), episode(0.0, 0, 14.0, [1, 4], goals)])},
+        {"checkpoint": "c", "trial": "other-seed0", "setting": "default", "output": write(tmp_path / "c.json", [
+            episode(0.0, 0, 10.0, [0, 5], goals)])},  # a CAV that never departed; one absent from the scenario
         {"policy": "sumo", "trial": "sumo", "setting": "default", "output": write(tmp_path / "s.json", [
             episode(1.0, 0, 17.0, [2, 2], goals)])},
     ]
-    table = script.summarise(tmp_path, jobs)
+    table = script.summarise(jobs)
     lines = table.splitlines()
     learned = next(line for line in lines if line.startswith("| default | driver |"))
     cells = [c.strip() for c in learned.split("|")[1:-1]]
@@ -49,9 +51,11 @@ def test_the_table_averages_runs_and_the_failures_count_cavs_by_goal_and_status(
     assert cells[7] == "0.50 ± 0.71"  # shield replacements per episode: 1 and 0
     assert "| default | sumo | 1 | 1.000 | 0.000 | 17.00 | 10.0 | 0.00 |" in lines
     # exit 1: 4 CAVs, one missed its goal (4) and one still driving (1); exit 2: 4 CAVs, one collided (3), one missed
-    assert "| default | driver | exit 1 | 4 | 1 | 0 | 1 |" in lines
-    assert "| default | driver | exit 2 | 4 | 0 | 1 | 1 |" in lines
+    assert "| default | driver | exit 1 | 4 | 0 | 1 | 0 | 1 |" in lines
+    assert "| default | driver | exit 2 | 4 | 0 | 0 | 1 | 1 |" in lines
     assert not any("| sumo | exit" in line for line in lines)  # references are not in the failure table
+    assert "| default | other | exit 1 | 1 | 1 | 0 | 0 | 0 |" in lines  # never departed: a failure
+    assert not any(line.startswith("| default | other | exit 2") for line in lines)  # absent: not counted
 
 
 def test_jobs_refuse_an_experiment_without_trained_trials(script, tmp_path):
@@ -70,3 +74,16 @@ def test_first_reach_is_the_end_of_the_first_window_at_the_threshold():
     assert module.first_reach(np.array(curve), 0.75, 4) == 8
     assert module.first_reach(np.array(curve), 0.5, 20) is None  # fewer episodes than one window
     assert module.first_reach(np.array(curve), 1.01, 4) is None
+    # windows whose mean is the threshold exactly, which means of 1/window steps round below
+    assert module.first_reach(np.ones(10), 1.0, 10) == 10
+    assert module.first_reach(np.array([1.0] * 8 + [0.0] * 2), 0.8, 10) == 10
+
+
+def test_a_result_of_another_evaluation_is_refused_not_reused(script, tmp_path):
+    job = {"policy": "keep", "env_id": "gitsr/HighwayOffRamp-v0", "env_kwargs": {}, "seed": 7000, "episodes": 100,
+           "output": str(tmp_path / "keep.json")}
+    assert not script.reusable(job)  # nothing there yet
+    Path(job["output"]).write_text(json.dumps({"job": script.identity(job), "per_episode": []}))
+    assert script.reusable(job)
+    with pytest.raises(SystemExit, match="holds another evaluation"):
+        script.reusable({**job, "seed": 5000})
