@@ -95,13 +95,15 @@ def always_left_accelerating(obs, epsilon, rng):
     return np.zeros(obs["agent_mask"].shape, np.int64)
 
 
-@pytest.mark.parametrize("store_executed", [True, False])
-def test_a_shielded_step_stores_the_actions_that_ran_or_the_policys(store_executed):
+@pytest.mark.parametrize("store_executed,n_step", [(True, 1), (False, 1), (True, 3)])
+def test_a_shielded_step_stores_the_actions_that_ran_or_the_policys(store_executed, n_step):
     """With ``cav_safety="shield"`` the env reports the actions it executed; ``store_executed`` stores those
-    (the transitions that happened), otherwise the policy's choice. The policy here is always replaced on
-    the leftmost lane, so both cases differ from each other in a 12-step episode."""
+    (the transitions that happened), otherwise the policy's choice, through an n-step window too (each
+    transition with its first step's action). The policy here is always replaced on the leftmost lane, so both
+    cases differ from each other in a 12-step episode."""
     got, executed = [], []
-    collector = Collector(gitsr.ENV_ID, {**KWARGS, "cav_safety": "shield"}, store_executed=store_executed, seed=2)
+    collector = Collector(gitsr.ENV_ID, {**KWARGS, "cav_safety": "shield"}, store_executed=store_executed,
+                          n_step=n_step, gamma=0.5, seed=2)
     try:
         collector.start()
         step = collector.envs.step
