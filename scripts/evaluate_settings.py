@@ -57,6 +57,7 @@ def run_one(job: dict[str, Any]) -> str:
 
     torch.set_num_threads(1)
     from gitsr.envs import make
+    from gitsr.envs.actions import LAT_KEEP, N_LON
     from gitsr.evaluation import _n_cavs, resolve_policy
 
     name, env_id, env_kwargs, make_policy = resolve_policy(job.get("policy"), job.get("checkpoint"),
@@ -72,16 +73,32 @@ def run_one(job: dict[str, Any]) -> str:
                 goals = [f"exit {e}" for e in task.cav_exits]
             else:
                 goals = ["ramp" if i < task.n_ramp_cavs else "main road" for i in range(task.n_cavs)]
+            n = len(goals)
             steps, replaced = 0, 0
+            # per CAV, over its steps on the road: lane changes its policy chose, those the action mask did not
+            # allow, those the shield replaced by keeping the lane; and its lane row where it was last seen
+            chosen, unmasked, refused, last_row = np.zeros(n, int), np.zeros(n, int), np.zeros(n, int), [None] * n
             while True:
-                obs, _, terminated, truncated, info = env.step(act(obs))
+                action = np.asarray(act(obs))
+                on_road = obs["agent_mask"].astype(bool)
+                change = on_road & (action // N_LON != LAT_KEEP)
+                chosen += change
+                if "action_mask" in obs:
+                    unmasked += change & (obs["action_mask"][np.arange(n), action] == 0)
+                for i in np.flatnonzero(on_road):
+                    last_row[i] = int(round(float(obs["features"][i, 2]))) - 1  # lane 1..n_lanes -> row
+                obs, _, terminated, truncated, info = env.step(action)
                 steps += 1
                 replaced += int(np.sum(info.get("shield_replaced", 0)))
+                if "executed_action" in info:
+                    refused += change & (np.asarray(info["executed_action"]) // N_LON == LAT_KEEP)
                 if terminated or truncated:
                     break
             episodes.append(dict(info["metrics"], seed=seed, steps=steps, truncated=bool(truncated),
                                  shield_replaced=replaced, cav_status=[int(s) for s in info["cav_status"]],
-                                 cav_goal=goals))
+                                 cav_goal=goals, cav_changes_chosen=chosen.tolist(),
+                                 cav_changes_not_allowed=unmasked.tolist(), cav_changes_refused=refused.tolist(),
+                                 cav_last_row=last_row))
     finally:
         env.close()
     out = {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, "seed": job["seed"],
@@ -160,6 +177,7 @@ def summarise(jobs: list[dict]) -> str:
     lines = ["| setting | policy | runs | success | collisions / ep. | mean CAV speed (m/s) | return (task reward) "
              "| shield replaced / ep. |", "|---|---|---|---|---|---|---|---|"]
     failures: dict[str, dict[tuple[str, str], int]] = {}
+    changes: dict[str, dict[tuple[str, str], list[tuple]]] = {}
     for setting, kinds in rows.items():
         for kind in sorted(kinds, key=lambda k: (k in REFERENCES, REFERENCES.index(k) if k in REFERENCES else k)):
             results = kinds[kind]
@@ -174,14 +192,32 @@ def summarise(jobs: list[dict]) -> str:
                          f"{fmt(per_run['shield_replaced'], 2)} |")
             if kind not in REFERENCES:
                 counts = failures.setdefault(f"{setting} | {kind}", {})
+                groups = changes.setdefault(f"{setting} | {kind}", {})
                 for r in results:
                     for e in r["per_episode"]:
+                        for i, (status, goal) in enumerate(zip(e["cav_status"], e["cav_goal"])):
+                            if status in (2, 4) and "cav_changes_chosen" in e:  # succeeded, missed its goal
+                                groups.setdefault((goal, "succeeded" if status == 2 else "missed"), []).append(
+                                    (e["cav_changes_chosen"][i], e["cav_changes_not_allowed"][i],
+                                     e["cav_changes_refused"][i], e["cav_last_row"][i]))
                         for status, goal in zip(e["cav_status"], e["cav_goal"]):
                             if status == ABSENT:
                                 continue
                             counts[(goal, "CAVs")] = counts.get((goal, "CAVs"), 0) + 1
                             if status in STATUS:
                                 counts[(goal, STATUS[status])] = counts.get((goal, STATUS[status]), 0) + 1
+    lines += ["", "Lane changes of the learned policies' CAVs per CAV, by how the CAV ended: chosen by the policy, of "
+              "those not allowed by the action mask, and replaced by the shield with keeping the lane; and the lane "
+              "row (0 = rightmost, the off-ramp task's exit lane) where a CAV that missed its goal was last seen:", "",
+              "| setting | policy | goal | ended | CAVs | changes chosen | not allowed by the mask | refused by the "
+              "shield | last row of those that missed (counts) |", "|---|---|---|---|---|---|---|---|---|"]
+    for key, groups in changes.items():
+        for (goal, ended), rows in sorted(groups.items()):
+            c = np.asarray([r[:3] for r in rows], float)
+            last = [r[3] for r in rows if r[3] is not None]
+            where = ", ".join(f"{row}: {last.count(row)}" for row in sorted(set(last))) if ended == "missed" else ""
+            lines.append(f"| {key} | {goal} | {ended} | {len(rows)} | {c[:, 0].mean():.2f} | {c[:, 1].mean():.2f} | "
+                         f"{c[:, 2].mean():.2f} | {where} |")
     lines += ["", "Failures of the learned policies, all runs together, by each CAV's goal:", "",
               "| setting | policy | goal | CAVs | " + " | ".join(STATUS.values()) + " |",
               "|---|---|---|---|" + "---|" * len(STATUS)]
