@@ -1,7 +1,7 @@
 """Sample efficiency of an experiment's recipes: training success against training episodes, with a 95% band
 over seeds, and per seed the first episode at which its moving average reaches a threshold.
 
-    python scripts/sample_efficiency.py runs/experiments/driver_offramp --threshold 0.95 --window 50 \
+    python scripts/sample_efficiency.py runs/experiments/driver_offramp [more experiments] --threshold 0.95 --window 50 \
         --output docs/results/driver_offramp/sample_efficiency.png
 
 The curves are of the training episodes (each trial's ``metrics.csv``): the policy that collected them, with
@@ -41,7 +41,7 @@ def t_band(runs: np.ndarray) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("experiment", type=Path)
+    parser.add_argument("experiment", type=Path, nargs="+", help="experiments' results folders (their recipes together)")
     parser.add_argument("--threshold", type=float, default=0.95)
     parser.add_argument("--window", type=int, default=50)
     parser.add_argument("--output", type=Path, default=None, help="a figure of the curves (.png)")
@@ -50,7 +50,10 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--window must be at least 1")
     from gitsr.experiments.report import load_trials
 
-    methods = load_trials(args.experiment)
+    methods: dict[str, list[dict]] = {}
+    for folder in args.experiment:
+        for method, seeds in load_trials(folder).items():
+            methods.setdefault(method if method not in methods else f"{method} ({folder.name})", []).extend(seeds)
     if not methods:
         raise SystemExit(f"{args.experiment}: no finished trial")
     print(f"| recipe | seeds | episodes to a moving average ({args.window}) of training success >= {args.threshold} "
@@ -71,25 +74,30 @@ def main(argv: list[str] | None = None) -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(6, 3.6))
-        for method, seeds in sorted(methods.items()):
-            n = min(len(s["curve"]["success_rate"]) for s in seeds)
-            if n < args.window:
-                continue
-            # the means of full windows, as first_reach reads them: episode k shows episodes k - window + 1 .. k
-            runs = np.stack([np.convolve(s["curve"]["success_rate"][:n], np.ones(args.window) / args.window, "valid")
-                             for s in seeds])
-            mean, half = runs.mean(0), t_band(runs)
-            x = np.arange(args.window, n + 1)
-            (line,) = ax.plot(x, mean, label=f"{method} ({len(seeds)} seeds)")
-            ax.fill_between(x, np.maximum(mean - half, 0.0), np.minimum(mean + half, 1.0), color=line.get_color(),
-                            alpha=0.2)
-        ax.axhline(args.threshold, color="grey", lw=0.8, ls="--")
-        ax.set_xlabel("training episode")
-        ax.set_ylabel("training success rate")
-        ax.set_title(f"moving average of {args.window}, mean and 95% band over seeds", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+        for ax, metric, label in zip(axes, ("success_rate", "mean_speed"), ("training success rate",
+                                                                            "training mean CAV speed (m/s)")):
+            for method, seeds in sorted(methods.items()):
+                n = min(len(s["curve"][metric]) for s in seeds)
+                if n < args.window:
+                    continue
+                # the means of full windows, as first_reach reads them: episode k shows episodes k - window + 1 .. k
+                runs = np.stack([np.convolve(s["curve"][metric][:n], np.ones(args.window) / args.window, "valid")
+                                 for s in seeds])
+                mean, half = runs.mean(0), t_band(runs)
+                x = np.arange(args.window, n + 1)
+                (line,) = ax.plot(x, mean, label=f"{method} ({len(seeds)} seeds)")
+                low, high = mean - half, mean + half
+                if metric == "success_rate":
+                    low, high = np.maximum(low, 0.0), np.minimum(high, 1.0)
+                ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2)
+            if metric == "success_rate":
+                ax.axhline(args.threshold, color="grey", lw=0.8, ls="--")
+            ax.set_xlabel("training episode")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=7)
+        fig.suptitle(f"moving average of {args.window}, mean and 95% band over seeds (one seed: no band)", fontsize=9)
         fig.tight_layout()
         args.output.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(args.output, dpi=110)
