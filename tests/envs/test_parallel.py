@@ -104,25 +104,19 @@ def test_the_merge_task_has_the_same_view(make_merge_env):
     assert "reward_merge" in next(iter(infos.values()))
 
 
-def test_each_agent_gets_its_own_action_mask(make_parallel_env):
-    env = make_parallel_env(action_mask=True)
+@pytest.mark.parametrize("key,option,width,full", [
+    ("action_mask", "action_mask", 9, lambda task: task.allowed_actions()),
+    ("route", "route_observation", 2, lambda task: task.route_observation()),
+])
+def test_each_agent_gets_its_own_row_of_a_per_cav_key(make_parallel_env, key, option, width, full):
+    env = make_parallel_env(**{option: True})
     parallel_api_test(env, num_cycles=100)
     obs, _ = env.reset(seed=5)
-    full = env.env.allowed_actions()  # the wrapped task env's (n_cavs, 9)
+    rows = full(env.env)  # the wrapped task env's (n_cavs, width)
     assert obs
     for agent, view in obs.items():
-        assert view["action_mask"].shape == (9,) and env.observation_space(agent).contains(view)
-        np.testing.assert_array_equal(view["action_mask"], full[view["agent_index"]])
-
-
-def test_each_agent_gets_its_own_route_row(make_parallel_env):
-    env = make_parallel_env(route_observation=True)
-    obs, _ = env.reset(seed=5)
-    full = env.env.route_observation()  # the wrapped task env's (n_cavs, 2)
-    assert obs
-    for agent, view in obs.items():
-        assert view["route"].shape == (2,) and env.observation_space(agent).contains(view)
-        np.testing.assert_array_equal(view["route"], full[view["agent_index"]])
+        assert view[key].shape == (width,) and env.observation_space(agent).contains(view)
+        np.testing.assert_array_equal(view[key], rows[view["agent_index"]])
 
 
 def test_every_info_has_the_same_keys_and_types_at_reset_and_at_every_step(make_parallel_env):
