@@ -115,7 +115,8 @@ class TaskConfig:
             by the task's geometry (the route shaping's :meth:`~gitsr.envs.task.SumoTask._route_need`): the
             lanes it still has to cross to its goal lane over ``max(n_lanes - 1, 1)``, and the distance left to the
             task's point of no return (its diverge; the end of the acceleration lane, for every CAV) over
-            ``road_length``, clipped to ``[0, 1]``; zeros for a CAV not on the road. Default ``False`` (the paper's observation, unchanged).
+            ``road_length``, clipped to ``[0, 1]``; zeros for a CAV not on the road. Default ``False`` (the paper's
+            observation, unchanged).
         network_cache: folder for built road networks (default ``$XDG_CACHE_HOME/gitsr/networks`` or
             ``~/.cache/gitsr/networks``; where that cannot be written, a folder in the temporary
             directory, with a warning).
