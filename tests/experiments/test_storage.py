@@ -78,7 +78,8 @@ def test_the_driver_folder_served_through_ray_and_what_no_node_can_run(tmp_path)
     ray = pytest.importorskip("ray")
     from gitsr.experiments.grid import check_resources, storage_spec
 
-    ray.init(num_cpus=1, num_gpus=0, include_dashboard=False, log_to_driver=False)
+    # a Ray of this test's own (address="local"), not one another process of this machine started
+    ray.init(address="local", num_cpus=1, num_gpus=0, include_dashboard=False, log_to_driver=False)
     try:
         spec = storage_spec(str(tmp_path / "exp"))
         spec.token = "not this node's"  # as on a node with its own disk

@@ -2,11 +2,11 @@
 # the env (data.store_executed: false), against driver.yaml's executed actions. The failure analysis of
 # driver_offramp (docs/results.md §7.2) found the CAVs that miss their exit choosing lane changes the shield
 # refuses over and over: with the executed actions stored, Q(s, refused change) is never trained in those states.
-# Training seeds 0-2, 1000 episodes, 100 VALIDATION episodes (seeds 5000-5099), seed for seed with driver_offramp.
+# Training seeds 0 and 1, 1000 episodes, 100 VALIDATION episodes (seeds 5000-5099), seed for seed with driver_offramp.
 #   gitsr experiment --config experiments/driver_chosen_offramp.yaml
 name: driver_chosen_offramp
 recipes: [driver]
-seeds: [0, 1, 2]
+seeds: [0, 1]
 overrides: {data.store_executed: false}
 eval_episodes: 100
 eval_seed: 5000
