@@ -92,6 +92,11 @@ class ExperimentConfig:
             ``accelerator: auto`` then uses (default ``0``: none, and none visible).
         checkpoint_every: training episodes between the ``last.ckpt`` a retry resumes from (default ``10``).
         max_retries: retries of a failed trial (a lost node's trials are retried as often).
+        validation: :class:`gitsr.rl.Validation` arguments for every trial (``every_n_episodes``, ``episodes``,
+            ``seed``, ``monitor``, ``mode``, ``save_best``, ``env_kwargs``): held-out greedy episodes during
+            training, each validation's means appended to the trial's ``validation.jsonl`` (held-out learning
+            curves, ``scripts/sample_efficiency.py --held-out``) and ``best.ckpt`` beside ``last.ckpt``. The
+            trial's evaluation still scores ``last.ckpt`` (default ``None``: no validation during training).
     """
 
     name: str
@@ -109,6 +114,7 @@ class ExperimentConfig:
     gpus_per_trial: float = 0.0
     checkpoint_every: int = 10
     max_retries: int = 1
+    validation: dict[str, Any] | None = None
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "ExperimentConfig":
@@ -133,6 +139,13 @@ class ExperimentConfig:
             names[name] = recipe
         if len(set(cfg.seeds)) != len(cfg.seeds):
             raise ValueError(f"{path}: seeds {cfg.seeds} repeat a seed")
+        if cfg.validation is not None:
+            from gitsr.rl import Validation
+
+            try:  # its own checks (a range, a metric, an unknown argument), before any trial
+                Validation(**cfg.validation)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{path}: validation: {exc}") from None
         return cfg
 
     def recipe_path(self, recipe: str) -> Path:
@@ -223,6 +236,9 @@ def _check_types(path, data: dict) -> None:
         "gpus_per_trial": (is_gpu_share, "a number >= 0 (a fraction of one GPU, or whole GPUs)"),
         "checkpoint_every": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
         "max_retries": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
+        "validation": (lambda v: v is None or (isinstance(v, dict) and not {"log_file", "dirpath"} & set(v)),
+                       "null or a mapping of gitsr.rl.Validation arguments but log_file and dirpath (the grid "
+                       "sets them: the trial's validation.jsonl and checkpoints/)"),
     }
     for key, value in data.items():
         ok, want = checks[key]
@@ -247,7 +263,8 @@ def trial_fingerprint(cfg: ExperimentConfig, trial: Trial) -> dict:
                    "seed": trial.seed, "overrides": {str(k): v for k, v in cfg.overrides.items()},
                    "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
                    # only when set: the fingerprints of trials run before the key existed stay valid
-                   **({"eval_env_kwargs": cfg.eval_env_kwargs} if cfg.eval_env_kwargs else {})}
+                   **({"eval_env_kwargs": cfg.eval_env_kwargs} if cfg.eval_env_kwargs else {}),
+                   **({"validation": cfg.validation} if cfg.validation is not None else {})}
     # as done.json and resume/meta.json hold it (JSON: a tuple is a list, a date a string), so that it compares
     return json.loads(json.dumps(fingerprint, default=str))
 
@@ -293,7 +310,18 @@ def _fit_args(cfg: ExperimentConfig, trial: Trial, folder: Path, trial_config: s
             # appended on the command line, so that a recipe's own callbacks (e.g. InitFromCheckpoint) stay
             "--trainer.callbacks+=gitsr.rl.checkpoint.EpisodeCheckpoint",
             f"--trainer.callbacks.dirpath={folder / 'checkpoints'}",
-            f"--trainer.callbacks.every_n_episodes={cfg.checkpoint_every}"]
+            f"--trainer.callbacks.every_n_episodes={cfg.checkpoint_every}",
+            *_validation_args(cfg, folder)]
+
+
+def _validation_args(cfg: ExperimentConfig, folder: Path) -> list[str]:
+    """The trial's :class:`gitsr.rl.Validation` callback, after the checkpoint callback (each
+    ``--trainer.callbacks.<arg>`` sets the callback appended last)."""
+    if cfg.validation is None:
+        return []
+    init = {**cfg.validation, "log_file": str(folder / "validation.jsonl"), "dirpath": str(folder / "checkpoints")}
+    return ["--trainer.callbacks+=gitsr.rl.Validation", *[f"--trainer.callbacks.{k}={_cli_value(v)}"
+                                                           for k, v in init.items()]]
 
 
 def _trial_folder(cfg: ExperimentConfig, trial: Trial) -> Path:

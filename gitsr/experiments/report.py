@@ -13,7 +13,7 @@ import yaml
 from gitsr.envs.actions import KEEP
 from gitsr.evaluation import METRICS
 
-__all__ = ["write_report", "load_trials", "ABLATION_PAIRS"]
+__all__ = ["write_report", "load_trials", "moving_average", "ABLATION_PAIRS"]
 
 LABELS = {"success_rate": "success rate", "collisions": "collisions / episode", "mean_speed": "mean CAV speed (m/s)",
           "return": "return"}
@@ -106,7 +106,8 @@ def _task_difference(mine: set, theirs: set) -> str:
 
 def load_trials(folder: Path) -> dict[str, list[dict]]:
     """method -> per seed ``{"seed", "eval": metrics means, "curve": {metric: per training episode},
-    "episodes": {metric: per evaluation episode}}``."""
+    "episodes": {metric: per evaluation episode}, "validation": the records of the trial's ``validation.jsonl``
+    (``{"episode": e, "val/<metric>": ...}``, held-out greedy episodes during training; ``[]`` without one)}``."""
     methods: dict[str, list[dict]] = {}
     for done in sorted((folder / "trials").glob("*/done.json")):
         trial = done.parent
@@ -126,22 +127,44 @@ def load_trials(folder: Path) -> dict[str, list[dict]]:
         episodes = {m: [float(e[m]) for e in ev.get("per_episode", [])] for m in METRICS}
         methods.setdefault(Path(info["recipe"]).stem, []).append(
             {"seed": info["seed"], "eval": {m: ev["metrics"][m]["mean"] for m in METRICS}, "curve": curve,
-             "episodes": episodes, "task": _task(ev)})
+             "episodes": episodes, "task": _task(ev), "validation": _validation_records(trial / "validation.jsonl")})
     return methods
 
 
-def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+def _validation_records(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    records = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            record = json.loads(line)
+            ok = isinstance(record, dict) and isinstance(record.get("episode"), int)
+        except json.JSONDecodeError:
+            ok = False
+        if not ok:
+            raise _damaged(path, f"line {number} is no validation record {{\"episode\": ..., ...}}")
+        records.append(record)
+    return records
+
+
+def moving_average(y: np.ndarray, window: int, full_windows: bool = False) -> np.ndarray:
+    """The trailing moving average of ``y`` over ``window`` points. By default it is defined from the first point
+    on (the first value repeated before it: as long as ``y``); with ``full_windows`` only the means of whole
+    windows, ``len(y) - window + 1`` of them (point ``k`` of ``y[k - window + 1 .. k]``)."""
+    if full_windows:
+        if window < 1:
+            raise ValueError(f"moving_average window must be >= 1, got {window}")
+        return np.convolve(y, np.ones(window) / window, mode="valid") if len(y) >= window else np.zeros(0)
     if len(y) == 0 or window <= 1:
         return y
     window = min(window, len(y))
     kernel = np.ones(window) / window
-    # a trailing moving average that is defined from the first episode on
     return np.convolve(np.pad(y, (window - 1, 0), mode="edge"), kernel, mode="valid")
 
 
 def _band(ax, runs: list[np.ndarray], label: str, window: int) -> None:
     n = min(len(r) for r in runs)
-    ys = np.stack([_smooth(r[:n], window) for r in runs])
+    ys = np.stack([moving_average(r[:n], window) for r in runs])
     mean, std = ys.mean(0), ys.std(0)
     x = np.arange(1, n + 1)
     (line,) = ax.plot(x, mean, label=f"{label} ({len(runs)} seeds)")

@@ -265,6 +265,8 @@ NOT_AN_EVALUATION = "not a result of gitsr evaluate (no numbers metrics.success_
     ("trials/madqn-seed0/done.json", "", "not valid JSON"),
     ("experiment.yaml", "name: [x\n", "not valid YAML at line"),
     ("experiment.yaml", "- a\n- list\n", "an experiment is a mapping of keys, not list"),
+    ("trials/madqn-seed0/validation.jsonl", '{"episode": 100}\n{"val/success_rate"',
+     'line 2 is no validation record {"episode": ..., ...}'),
 ])
 def test_a_damaged_file_in_the_folder_is_named(name, content, why, tmp_path, capsys):
     folder = fake_experiment(tmp_path, "a")

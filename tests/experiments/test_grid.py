@@ -35,7 +35,8 @@ def experiment(tmp_path_factory):
     broken = tmp / "broken.yaml"
     broken.write_text((RECIPES / "madqn.yaml").read_text().replace("{hidden_dims", "{in_dim: 7, hidden_dims"))
     smoke = yaml.safe_load((RECIPES.parent / "experiments" / "smoke.yaml").read_text())
-    smoke.update(root=str(tmp / "runs"), recipes=smoke["recipes"] + [str(broken)])
+    smoke.update(root=str(tmp / "runs"), recipes=smoke["recipes"] + [str(broken)],
+                 validation={"every_n_episodes": 2, "episodes": 1, "seed": 5000, "save_best": False})
     cfg = write(tmp / "smoke.yaml", smoke)
     # an attempt at gitsr-seed0 that was interrupted: a stale checkpoint, no done.json
     stale = tmp / "runs" / "smoke" / "trials" / "gitsr-seed0" / "checkpoints"
@@ -72,6 +73,19 @@ def test_a_failing_trial_is_reported_and_the_others_finish(experiment):
     assert done["resumed_from_episode"] is None and done["storage"] == "direct" and done["gpus"] == ""
     assert not (trial / "resume").exists()
     assert summary["experiment"] == "smoke"
+
+
+def test_the_validation_during_training_lands_in_each_trial(experiment):
+    folder, *_ = experiment
+    for name in ("madqn-seed0", "gitsr-seed0"):
+        lines = (folder / "trials" / name / "validation.jsonl").read_text().splitlines()
+        records = [json.loads(line) for line in lines]
+        # every 2 of the 3 training episodes, and after the last
+        assert [r["episode"] for r in records] == [2, 3], name
+        assert all(0.0 <= r["val/success_rate"] <= 1.0 and r["val/mean_speed"] > 0 for r in records), records
+        assert not (folder / "trials" / name / "checkpoints" / "best.ckpt").exists()  # save_best: false
+    done = json.loads((folder / "trials" / "madqn-seed0" / "done.json").read_text())
+    assert done["config"]["validation"]["every_n_episodes"] == 2  # a changed validation is another trial
 
 
 def test_rerun_skips_finished_trials_and_retries_failed_ones(experiment):
@@ -167,6 +181,9 @@ def test_two_recipes_with_one_name_are_refused(tmp_path):
     ("name: x\nrecipes: [gitsr]\ngpus_per_trial: 1.5\n", "a fraction of one GPU, or whole GPUs"),
     ("name: x\nrecipes: [gitsr]\ncheckpoint_every: 0\n", "checkpoint_every must be an integer >= 1"),
     ("name: x\nrecipes: [gitsr]\nstorage: ''\n", "storage must be a URI"),
+    ("name: x\nrecipes: [gitsr]\nvalidation: {log_file: a.jsonl}\n", "validation must be null or a mapping of"),
+    ("name: x\nrecipes: [gitsr]\nvalidation: {episods: 2}\n", "validation: .*unexpected keyword argument 'episods'"),
+    ("name: x\nrecipes: [gitsr]\nvalidation: {monitor: speed}\n", "validation: Validation monitor must be one of"),
 ])
 def test_malformed_experiment_files_are_one_line_before_any_folder(text, match, tmp_path):
     path = tmp_path / "e.yaml"

@@ -64,10 +64,16 @@ def test_jobs_refuse_an_experiment_without_trained_trials(script, tmp_path):
         script.jobs_for(tmp_path, 7000, 10, tmp_path / "out", script.SETTINGS)
 
 
-def test_first_reach_is_the_end_of_the_first_window_at_the_threshold():
+@pytest.fixture(scope="module")
+def efficiency():
     spec = importlib.util.spec_from_file_location("sample_efficiency", SCRIPT.with_name("sample_efficiency.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    return module
+
+
+def test_first_reach_is_the_end_of_the_first_window_at_the_threshold(efficiency):
+    module = efficiency
     curve = [0.0] * 5 + [1.0] * 4 + [0.0, 1.0, 1.0]
     # windows of 4 (episodes are 1-based): 6-9 is the first all at 1.0; 5-8, three of four, the first at 0.75
     assert module.first_reach(np.array(curve), 1.0, 4) == 9
@@ -87,3 +93,43 @@ def test_a_result_of_another_evaluation_is_refused_not_reused(script, tmp_path):
     assert script.reusable(job)
     with pytest.raises(SystemExit, match="holds another evaluation"):
         script.reusable({**job, "seed": 5000})
+
+
+def test_the_moving_average_of_full_windows_and_from_the_first_point():
+    from gitsr.experiments.report import moving_average
+
+    y = np.array([0.0, 2.0, 4.0, 6.0])
+    assert moving_average(y, 2, full_windows=True).tolist() == [1.0, 3.0, 5.0]
+    assert moving_average(y, 5, full_windows=True).tolist() == []  # no whole window
+    assert moving_average(y, 2).tolist() == [0.0, 1.0, 3.0, 5.0]  # the first point repeated before it
+    with pytest.raises(ValueError, match="window must be >= 1"):
+        moving_average(y, 0, full_windows=True)
+
+
+def held_out_trial(folder, seed, successes):
+    """A finished trial as the report reads it, with a validation.jsonl every 100 episodes."""
+    trial = folder / "trials" / f"driver-seed{seed}"
+    (trial / "csv" / "version_0").mkdir(parents=True)
+    (trial / "done.json").write_text(json.dumps({"trial": trial.name, "recipe": "driver", "seed": seed}))
+    per = [{"success_rate": 1.0, "collisions": 0.0, "mean_speed": 17.0, "return": 1.0}]
+    (trial / "eval.json").write_text(json.dumps(
+        {"policy": "checkpoint:last.ckpt", "env_id": "gitsr/HighwayOffRamp-v0", "env_kwargs": {}, "episodes": 1,
+         "seed": 5000, "metrics": {m: {"mean": 1.0, "std": 0.0} for m in per[0]}, "per_episode": per}))
+    rows = ["epoch,episode/return,episode/success_rate,episode/collisions,episode/mean_speed"]
+    rows += [f"{k},1.0,{float(k >= 150)},0.0,15.0" for k in range(300)]
+    (trial / "csv" / "version_0" / "metrics.csv").write_text("\n".join(rows) + "\n")
+    (trial / "validation.jsonl").write_text("".join(json.dumps(
+        {"episode": 100 * (k + 1), "val/success_rate": v, "val/collisions": 0.0, "val/mean_speed": 16.0 + k,
+         "val/return": 1.0}) + "\n" for k, v in enumerate(successes)))
+
+
+def test_the_held_out_table_reads_each_trials_validations(efficiency, tmp_path, capsys):
+    held_out_trial(tmp_path, 0, [0.5, 0.96, 0.9])  # first at >= 0.95 after 200 episodes
+    held_out_trial(tmp_path, 1, [0.2, 0.6, 0.8])  # never
+    assert efficiency.first_held_out_reach([{"episode": 100, "val/success_rate": 0.95}], 0.95) == 100
+    assert efficiency.main([str(tmp_path), "--window", "50", "--output", str(tmp_path / "f.png")]) == 0
+    out = capsys.readouterr().out
+    # training: episodes 151.. (1-based) succeed; the first window of 50 with 48 successes (>= 47.5) ends at 198
+    assert "| driver | 2 | median 198 | 0: 198, 1: 198 |" in out
+    assert "| driver | 2 | 1 of 2 seeds reached it | 0: 200, 1: not reached | 0.850 (min 0.800) |" in out
+    assert (tmp_path / "f.png").stat().st_size > 5000
