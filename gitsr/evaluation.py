@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import os
-from typing import Any, Callable, Iterable, NamedTuple
+from typing import Any, Callable, Iterable, NamedTuple, Protocol
 
 import numpy as np
 
 from gitsr.envs.actions import KEEP, N_ACTIONS
 
-__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "ResolvedPolicy", "REFERENCE_POLICIES", "run_episodes",
+__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "ResolvedPolicy", "REFERENCE_POLICIES", "EpisodeHook",
+           "run_episodes",
            "summarize", "resolve_policy", "evaluate",
            "render_episode", "write_video", "log_video_to_wandb", "check_output", "METRICS"]
 
@@ -51,17 +52,38 @@ class GreedyPolicy:
         return self.module.act(obs, 0.0, self.rng)
 
 
-def run_episodes(env, policy: Policy, seeds: Iterable[int]) -> list[dict[str, float]]:
-    """One episode per seed; returns each episode's ``info["metrics"]``."""
+class EpisodeHook(Protocol):
+    """What :func:`run_episodes` also tells, for bookkeeping of one's own during its episodes."""
+
+    def reset(self, env, obs: dict[str, np.ndarray]) -> None:
+        """An episode starts: ``obs`` of ``env.reset``."""
+
+    def step(self, obs: dict[str, np.ndarray], action: np.ndarray, info: dict[str, Any]) -> None:
+        """``action`` was taken in ``obs`` (the observation before the step); ``info`` of the step."""
+
+    def record(self) -> dict[str, Any]:
+        """The episode is over: fields added to its result."""
+
+
+def run_episodes(env, policy: Policy, seeds: Iterable[int], hook: EpisodeHook | None = None) -> list[dict[str, Any]]:
+    """One episode per seed; returns each episode's ``info["metrics"]`` with ``steps`` and ``truncated`` (and
+    ``hook.record()``'s fields, with a ``hook``)."""
     results = []
     for seed in seeds:
         obs, _ = env.reset(seed=int(seed))
+        if hook is not None:
+            hook.reset(env, obs)
         steps = 0
         while True:
-            obs, _, terminated, truncated, info = env.step(policy(obs))
+            action = policy(obs)
+            before = obs
+            obs, _, terminated, truncated, info = env.step(action)
+            if hook is not None:
+                hook.step(before, np.asarray(action), info)
             steps += 1
             if terminated or truncated:
-                results.append(dict(info["metrics"], steps=steps, truncated=truncated))
+                results.append(dict(info["metrics"], steps=steps, truncated=truncated,
+                                    **(hook.record() if hook is not None else {})))
                 break
     return results
 

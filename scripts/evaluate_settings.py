@@ -31,6 +31,7 @@ import numpy as np
 SETTINGS: dict[str, dict[str, Any]] = {
     "default": {},
     "default, no shield": {"cav_safety": "off"},
+    "default, shield without rule 2c": {"shield_hdv_cut_in": False},
     "denser (14 HDVs)": {"n_hdvs": 14},
     "lighter (6 HDVs)": {"n_hdvs": 6},
     "departures in 5 s": {"depart_window": 5.0},
@@ -43,12 +44,50 @@ STATUS = {0: "never departed", 1: "still driving at truncation", 3: "collided", 
 ABSENT = 5
 #: the checkpoint's env arguments the references do not take: the learned system's own (what it observes, its
 #: safety layer, its training reward) and where files go; what is left (the traffic) is the references' task too
-NOT_FOR_REFERENCES = ("action_mask", "route_observation", "cav_safety", "w_success", "w_route", "route_gamma",
-                      "route_horizon", "network_cache", "render_mode", "sumo_backend")
+NOT_FOR_REFERENCES = ("action_mask", "route_observation", "cav_safety", "shield_hdv_cut_in", "w_success", "w_route",
+                      "route_gamma", "route_horizon", "network_cache", "render_mode", "sumo_backend")
 
 
 def slug(text: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in text).strip("_")
+
+
+class CavBookkeeping:
+    """Per CAV, over its steps on the road (an :class:`gitsr.evaluation.EpisodeHook`): the lane changes its policy
+    chose, those the action mask did not allow, those the shield replaced by keeping the lane; its lane row where
+    it was last seen; and the episode's shield replacements, each CAV's final status and its goal."""
+
+    def reset(self, env, obs) -> None:
+        task = env.unwrapped
+        if hasattr(task, "cav_exits"):
+            self.goals = [f"exit {e}" for e in task.cav_exits]
+        else:
+            self.goals = ["ramp" if i < task.n_ramp_cavs else "main road" for i in range(task.n_cavs)]
+        n = len(self.goals)
+        self.chosen, self.unmasked, self.refused = np.zeros(n, int), np.zeros(n, int), np.zeros(n, int)
+        self.last_row: list[int | None] = [None] * n
+        self.replaced, self.status = 0, []
+
+    def step(self, obs, action, info) -> None:
+        from gitsr.envs.actions import LAT_KEEP, N_LON
+
+        n = len(self.goals)
+        on_road = obs["agent_mask"].astype(bool)
+        change = on_road & (action // N_LON != LAT_KEEP)
+        self.chosen += change
+        if "action_mask" in obs:
+            self.unmasked += change & (obs["action_mask"][np.arange(n), action] == 0)
+        for i in np.flatnonzero(on_road):
+            self.last_row[i] = int(round(float(obs["features"][i, 2]))) - 1  # lane 1..n_lanes -> row
+        self.replaced += int(np.sum(info.get("shield_replaced", 0)))
+        if "executed_action" in info:
+            self.refused += change & (np.asarray(info["executed_action"]) // N_LON == LAT_KEEP)
+        self.status = [int(s) for s in info["cav_status"]]
+
+    def record(self) -> dict[str, Any]:
+        return {"shield_replaced": self.replaced, "cav_status": self.status, "cav_goal": self.goals,
+                "cav_changes_chosen": self.chosen.tolist(), "cav_changes_not_allowed": self.unmasked.tolist(),
+                "cav_changes_refused": self.refused.tolist(), "cav_last_row": self.last_row}
 
 
 def run_one(job: dict[str, Any]) -> str:
@@ -57,48 +96,15 @@ def run_one(job: dict[str, Any]) -> str:
 
     torch.set_num_threads(1)
     from gitsr.envs import make
-    from gitsr.envs.actions import LAT_KEEP, N_LON
-    from gitsr.evaluation import _n_cavs, resolve_policy
+    from gitsr.evaluation import _n_cavs, resolve_policy, run_episodes
 
     name, env_id, env_kwargs, make_policy = resolve_policy(job.get("policy"), job.get("checkpoint"),
                                                            job.get("env_id"), job["env_kwargs"])
     env = make(env_id, **env_kwargs)
-    episodes = []
+    seeds = range(job["seed"], job["seed"] + job["episodes"])
     try:
-        act = make_policy(_n_cavs(env), job["seed"])
-        for seed in range(job["seed"], job["seed"] + job["episodes"]):
-            obs, _ = env.reset(seed=seed)
-            task = env.unwrapped
-            if hasattr(task, "cav_exits"):
-                goals = [f"exit {e}" for e in task.cav_exits]
-            else:
-                goals = ["ramp" if i < task.n_ramp_cavs else "main road" for i in range(task.n_cavs)]
-            n = len(goals)
-            steps, replaced = 0, 0
-            # per CAV, over its steps on the road: lane changes its policy chose, those the action mask did not
-            # allow, those the shield replaced by keeping the lane; and its lane row where it was last seen
-            chosen, unmasked, refused, last_row = np.zeros(n, int), np.zeros(n, int), np.zeros(n, int), [None] * n
-            while True:
-                action = np.asarray(act(obs))
-                on_road = obs["agent_mask"].astype(bool)
-                change = on_road & (action // N_LON != LAT_KEEP)
-                chosen += change
-                if "action_mask" in obs:
-                    unmasked += change & (obs["action_mask"][np.arange(n), action] == 0)
-                for i in np.flatnonzero(on_road):
-                    last_row[i] = int(round(float(obs["features"][i, 2]))) - 1  # lane 1..n_lanes -> row
-                obs, _, terminated, truncated, info = env.step(action)
-                steps += 1
-                replaced += int(np.sum(info.get("shield_replaced", 0)))
-                if "executed_action" in info:
-                    refused += change & (np.asarray(info["executed_action"]) // N_LON == LAT_KEEP)
-                if terminated or truncated:
-                    break
-            episodes.append(dict(info["metrics"], seed=seed, steps=steps, truncated=bool(truncated),
-                                 shield_replaced=replaced, cav_status=[int(s) for s in info["cav_status"]],
-                                 cav_goal=goals, cav_changes_chosen=chosen.tolist(),
-                                 cav_changes_not_allowed=unmasked.tolist(), cav_changes_refused=refused.tolist(),
-                                 cav_last_row=last_row))
+        episodes = [dict(e, seed=seed) for seed, e in zip(seeds, run_episodes(
+            env, make_policy(_n_cavs(env), job["seed"]), seeds, hook=CavBookkeeping()))]
     finally:
         env.close()
     out = {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, "seed": job["seed"],
@@ -150,8 +156,8 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings:
             jobs.append({"checkpoint": str(t / "checkpoints" / "last.ckpt"), "env_kwargs": env_kwargs, "seed": seed,
                          "episodes": episodes, "setting": setting, "trial": t.name,
                          "output": str(output / f"{slug(setting)}--{t.name}.json")})
-        if kwargs.get("cav_safety") == "off":
-            continue  # the references have no shield to take off: their "default" row stands
+        if set(kwargs) <= set(NOT_FOR_REFERENCES):
+            continue  # the learned system's own (its shield, what it observes): the references' "default" row stands
         ref_kwargs = {**traffic, **{k: v for k, v in env_kwargs.items() if k not in TASK_REWARD}}
         for ref in REFERENCES:
             jobs.append({"policy": ref, "env_id": env_id, "env_kwargs": ref_kwargs, "seed": seed, "episodes": episodes,

@@ -105,6 +105,10 @@ class TaskConfig:
             executed (:func:`gitsr.envs.shield.shield`: two CAVs into one gap and the like; replaced actions
             by a documented priority and fallback order), and ``info["executed_action"]`` ``(n_cavs,)`` and
             ``info["shield_replaced"]`` say what ran, so a learner can store the executed actions.
+        shield_hdv_cut_in: the shield's rule 2c (default ``True``): a CAV's lane change must also be safe
+            against every HDV two lanes over, as if that HDV changed into the target lane in the same step.
+            ``False`` judges a change only against the vehicles in its target lane (the mask) and the other CAVs.
+            Only with ``cav_safety="shield"``: refused otherwise.
         action_mask: add the key ``action_mask`` ``(n_cavs, 9)`` int8 to the observation: 1 where
             an action is allowed now (lane changes that exist and into gaps that are safe, by the
             rule and numbers of :mod:`gitsr.envs.masking`; keep lane and decelerate always is).
@@ -154,6 +158,7 @@ class TaskConfig:
     max_episode_steps: int = number(200, low=1, integer=True)
     cav_control: str = choice("agent", ("agent", "sumo"))
     cav_safety: str = choice("off", tuple(CAV_SAFETY_MODES))
+    shield_hdv_cut_in: bool = choice(True, (False, True))
     action_mask: bool = choice(False, (False, True))
     route_observation: bool = choice(False, (False, True))
     network_cache: str | os.PathLike | None = None
@@ -173,7 +178,7 @@ class TaskConfig:
             value = getattr(self, f.name)
             # `True in (1,)` holds and `1 in (True,)` too: the choices are compared by type as well
             if options is not None and not any(value is o or (type(value) is type(o) and value == o) for o in options):
-                if f.name in ("action_mask", "route_observation"):
+                if f.name in ("action_mask", "route_observation", "shield_hdv_cut_in"):
                     raise ValueError(f"{f.name} must be true or false, got {value!r}")
                 shown = [o for o in options if o is not None]
                 raise ValueError(f"{f.name} must be one of {sorted(shown) if f.name != 'sumo_backend' else shown}"
@@ -197,6 +202,9 @@ class TaskConfig:
                 raise ValueError(f"{name} must be at most v_max={self.v_max}, got {getattr(self, name)}")
         if self.grid_cells % 2 == 0:
             raise ValueError(f"grid_cells must be odd, got {self.grid_cells}")
+        if not self.shield_hdv_cut_in and self.cav_safety != "shield":
+            raise ValueError(f"shield_hdv_cut_in=False is a rule of the shield: it needs cav_safety='shield', got "
+                             f"cav_safety={self.cav_safety!r}")
 
     @classmethod
     def numbers(cls) -> dict[str, Number]:

@@ -418,7 +418,7 @@ class SumoTask(gym.Env):
                 if mask is not None:  # as action_mask's rule 1 for this can_change
                     mask[i, [compose(lat, lon) for lat in (LAT_LEFT, LAT_RIGHT) for lon in range(N_LON)]] = 0
         return shield(self._state, self.n_cavs, action, can_change, self.step_length, self.config.accel, self.config.decel,
-                      self.network.v_max, mask=mask)
+                      self.network.v_max, mask=mask, hdv_cut_in=self.config.shield_hdv_cut_in)
 
     def _observe(self) -> dict[str, np.ndarray]:
         obs = self.observation(self._state)

@@ -94,6 +94,17 @@ def test_a_change_beside_an_hdv_two_lanes_over_is_refused():
     assert run_shield(s, 1, [compose(R_, KEEPV)]) == ([compose(R_, KEEPV)], [False])
 
 
+def test_without_rule_2c_an_hdv_two_lanes_over_blocks_nothing_and_the_target_lane_still_does():
+    s = scene((100.0, 20.0, 2), (101.0, 20.0, 0))
+    executed, replaced = shield(s, 1, np.array([compose(R_, KEEPV)]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX,
+                                hdv_cut_in=False)
+    assert executed.tolist() == [compose(R_, KEEPV)] and replaced.tolist() == [False]
+    s = scene((100.0, 20.0, 2), (101.0, 20.0, 1))  # beside it in the target lane: the mask refuses the change
+    executed, _ = shield(s, 1, np.array([compose(R_, KEEPV)]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX,
+                         hdv_cut_in=False)
+    assert executed.tolist() == [compose(K_, KEEPV)]
+
+
 def test_fallback_order():
     assert fallback_order(compose(L_, ACC)) == [compose(L_, ACC), compose(L_, KEEPV), compose(L_, DEC),
                                                 compose(K_, ACC), compose(K_, KEEPV), compose(K_, DEC)]

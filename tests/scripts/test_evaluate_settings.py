@@ -133,3 +133,19 @@ def test_the_held_out_table_reads_each_trials_validations(efficiency, tmp_path, 
     assert "| driver | 2 | median 198 | 0: 198, 1: 198 |" in out
     assert "| driver | 2 | 1 of 2 seeds reached it | 0: 200, 1: not reached | 0.850 (min 0.800) |" in out
     assert (tmp_path / "f.png").stat().st_size > 5000
+
+
+def test_one_evaluation_on_sumo_keeps_each_cavs_books(script, tmp_path):
+    job = {"policy": "random", "env_id": "gitsr/HighwayMerge-v0", "seed": 5000, "episodes": 2, "setting": "default",
+           "env_kwargs": {"n_hdvs": 2, "max_episode_steps": 30, "action_mask": True, "cav_safety": "shield"},
+           "output": str(tmp_path / "random.json")}
+    result = json.loads(Path(script.run_one(job)).read_text())
+    assert result["job"] == json.loads(json.dumps(script.identity(job)))
+    assert [e["seed"] for e in result["per_episode"]] == [5000, 5001]
+    for e in result["per_episode"]:
+        chosen, refused = np.array(e["cav_changes_chosen"]), np.array(e["cav_changes_refused"])
+        assert len(chosen) == len(e["cav_status"]) == len(e["cav_goal"]) == 4
+        assert e["cav_goal"] == ["ramp", "ramp", "main road", "main road"]
+        # random actions over 9: about two thirds change lanes; the shield refuses some, never more than chosen
+        assert chosen.sum() > 0 and (refused <= chosen).all() and (np.array(e["cav_changes_not_allowed"]) <= chosen).all()
+        assert 0 < e["steps"] <= 30 and e["shield_replaced"] >= refused.sum()
