@@ -156,7 +156,7 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings:
             jobs.append({"checkpoint": str(t / "checkpoints" / "last.ckpt"), "env_kwargs": env_kwargs, "seed": seed,
                          "episodes": episodes, "setting": setting, "trial": t.name,
                          "output": str(output / f"{slug(setting)}--{t.name}.json")})
-        if set(kwargs) <= set(NOT_FOR_REFERENCES):
+        if kwargs and set(kwargs) <= set(NOT_FOR_REFERENCES):
             continue  # the learned system's own (its shield, what it observes): the references' "default" row stands
         ref_kwargs = {**traffic, **{k: v for k, v in env_kwargs.items() if k not in TASK_REWARD}}
         for ref in REFERENCES:

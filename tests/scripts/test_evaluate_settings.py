@@ -149,3 +149,23 @@ def test_one_evaluation_on_sumo_keeps_each_cavs_books(script, tmp_path):
         # random actions over 9: about two thirds change lanes; the shield refuses some, never more than chosen
         assert chosen.sum() > 0 and (refused <= chosen).all() and (np.array(e["cav_changes_not_allowed"]) <= chosen).all()
         assert 0 < e["steps"] <= 30 and e["shield_replaced"] >= refused.sum()
+
+
+def test_the_references_run_where_the_traffic_changes_not_where_only_the_learned_system_does(script, tmp_path,
+                                                                                             monkeypatch):
+    import gitsr.evaluation
+
+    for seed in (0, 1):
+        (tmp_path / "trials" / f"driver-seed{seed}" / "checkpoints").mkdir(parents=True)
+        (tmp_path / "trials" / f"driver-seed{seed}" / "checkpoints" / "last.ckpt").write_text("")
+    trained = {"cav_safety": "shield", "action_mask": True, "w_success": 100.0, "n_hdvs": 10}
+    monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
+        "checkpoint", "gitsr/HighwayMerge-v0", trained, None))
+    settings = {"default": {}, "no shield": {"cav_safety": "off"}, "no 2c": {"shield_hdv_cut_in": False},
+                "denser": {"n_hdvs": 14}}
+    jobs = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", settings)
+    refs = {(j["setting"], j["policy"]): j["env_kwargs"] for j in jobs if "policy" in j}
+    assert sorted(refs) == sorted((s, r) for s in ("default", "denser") for r in script.REFERENCES)
+    assert refs["default", "sumo"] == {"n_hdvs": 10} and refs["denser", "keep"] == {"n_hdvs": 14}
+    trials = [(j["setting"], j["trial"]) for j in jobs if "checkpoint" in j]
+    assert len(trials) == 8 and ("no 2c", "driver-seed1") in trials
