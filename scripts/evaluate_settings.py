@@ -31,7 +31,8 @@ import numpy as np
 SETTINGS: dict[str, dict[str, Any]] = {
     "default": {},
     "default, no shield": {"cav_safety": "off"},
-    "default, shield without rule 2c": {"shield_hdv_cut_in": False},
+    "default, rule 2c for HDVs ahead only": {"shield_hdv_cut_in": "ahead"},
+    "default, shield without rule 2c": {"shield_hdv_cut_in": "none"},
     "denser (14 HDVs)": {"n_hdvs": 14},
     "lighter (6 HDVs)": {"n_hdvs": 6},
     "departures in 5 s": {"depart_window": 5.0},

@@ -48,6 +48,8 @@ OWNED_SUMO_OPTIONS = frozenset({
 #: "shield": SUMO's modes as for "off", and the joint action is made safe first by
 #: :func:`gitsr.envs.shield.shield` (the executed actions are in ``info["executed_action"]``).
 CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512), "shield": (0, 0)}
+#: the shield's rule 2c: which HDVs two lanes over may change into a CAV's target lane (``shield_hdv_cut_in``)
+HDV_CUT_IN = ("all", "ahead", "none")
 
 
 
@@ -105,10 +107,12 @@ class TaskConfig:
             executed (:func:`gitsr.envs.shield.shield`: two CAVs into one gap and the like; replaced actions
             by a documented priority and fallback order), and ``info["executed_action"]`` ``(n_cavs,)`` and
             ``info["shield_replaced"]`` say what ran, so a learner can store the executed actions.
-        shield_hdv_cut_in: the shield's rule 2c (default ``True``): a CAV's lane change must also be safe
-            against every HDV two lanes over, as if that HDV changed into the target lane in the same step.
-            ``False`` judges a change only against the vehicles in its target lane (the mask) and the other CAVs.
-            Only with ``cav_safety="shield"``: refused otherwise.
+        shield_hdv_cut_in: which HDVs two lanes over the shield's rule 2c treats as changing into a CAV's
+            target lane in the same step (:func:`gitsr.envs.shield.shield`): ``"all"`` (default), ``"ahead"``
+            (only those whose front is ahead of the CAV's after the step: SUMO makes an edge's lane changes
+            front to back, so an HDV behind sees the CAV's change before it decides its own) or ``"none"`` (a
+            change is judged against its target lane and the other CAVs only). Only with
+            ``cav_safety="shield"``: another value is refused otherwise.
         action_mask: add the key ``action_mask`` ``(n_cavs, 9)`` int8 to the observation: 1 where
             an action is allowed now (lane changes that exist and into gaps that are safe, by the
             rule and numbers of :mod:`gitsr.envs.masking`; keep lane and decelerate always is).
@@ -158,7 +162,7 @@ class TaskConfig:
     max_episode_steps: int = number(200, low=1, integer=True)
     cav_control: str = choice("agent", ("agent", "sumo"))
     cav_safety: str = choice("off", tuple(CAV_SAFETY_MODES))
-    shield_hdv_cut_in: bool = choice(True, (False, True))
+    shield_hdv_cut_in: str = choice("all", HDV_CUT_IN)
     action_mask: bool = choice(False, (False, True))
     route_observation: bool = choice(False, (False, True))
     network_cache: str | os.PathLike | None = None
@@ -178,7 +182,7 @@ class TaskConfig:
             value = getattr(self, f.name)
             # `True in (1,)` holds and `1 in (True,)` too: the choices are compared by type as well
             if options is not None and not any(value is o or (type(value) is type(o) and value == o) for o in options):
-                if f.name in ("action_mask", "route_observation", "shield_hdv_cut_in"):
+                if f.name in ("action_mask", "route_observation"):
                     raise ValueError(f"{f.name} must be true or false, got {value!r}")
                 shown = [o for o in options if o is not None]
                 raise ValueError(f"{f.name} must be one of {sorted(shown) if f.name != 'sumo_backend' else shown}"
@@ -202,9 +206,9 @@ class TaskConfig:
                 raise ValueError(f"{name} must be at most v_max={self.v_max}, got {getattr(self, name)}")
         if self.grid_cells % 2 == 0:
             raise ValueError(f"grid_cells must be odd, got {self.grid_cells}")
-        if not self.shield_hdv_cut_in and self.cav_safety != "shield":
-            raise ValueError(f"shield_hdv_cut_in=False is a rule of the shield: it needs cav_safety='shield', got "
-                             f"cav_safety={self.cav_safety!r}")
+        if self.shield_hdv_cut_in != "all" and self.cav_safety != "shield":
+            raise ValueError(f"shield_hdv_cut_in={self.shield_hdv_cut_in!r} is a rule of the shield: it needs "
+                             f"cav_safety='shield', got cav_safety={self.cav_safety!r}")
 
     @classmethod
     def numbers(cls) -> dict[str, Number]:

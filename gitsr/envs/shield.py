@@ -33,7 +33,10 @@ SUMO moves the vehicle at it, then makes the lane change within the same step).
    c. for a lane change, it is safe against every HDV in the lane *beyond* the target lane (two lanes
       over, on the side of the change) as if that HDV changed into the target lane too, at constant
       speed: SUMO's drivers change lanes by their own model, which does not see a CAV coming into the
-      target lane from the other side (``hdv_cut_in=False`` leaves this rule out).
+      target lane from the other side. ``hdv_cut_in="ahead"`` counts only the HDVs whose front is ahead of
+      the CAV's after the step: SUMO makes the lane changes of an edge front to back (its lane changer takes
+      the vehicle furthest along first), so an HDV behind sees the CAV in the target lane before it decides,
+      and an HDV ahead decides first, unaware of it. ``"none"`` leaves the rule out.
 
    A pair (b, c) is safe when the bumper-to-bumper gap after the step from the front one (larger
    ``x'``) to the one behind satisfies masking's leader rule with both predicted speeds,
@@ -96,7 +99,7 @@ def pair_safe(x_a: float, v_a: float, len_a: float, x_b: float, v_b: float, len_
 
 def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, step_length: float, accel: float,
            decel: float, v_max: float, *, mask: np.ndarray | None = None,
-           hdv_cut_in: bool = True) -> tuple[np.ndarray, np.ndarray]:
+           hdv_cut_in: str = "all") -> tuple[np.ndarray, np.ndarray]:
     """The joint action to execute: ``actions`` with every unsafe action replaced (see the module docstring).
 
     Args:
@@ -110,12 +113,15 @@ def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, st
         mask: the ``(n_cavs, 9)`` per-CAV mask of this very state and ``can_change``, where the caller has
             it already (an env with ``action_mask=True`` computed it for the observation); computed here
             otherwise.
-        hdv_cut_in: apply rule 2c, the HDVs two lanes over (default ``True``).
+        hdv_cut_in: rule 2c's HDVs two lanes over: ``"all"`` (default), ``"ahead"`` (those whose front is
+            ahead of the CAV's after the step) or ``"none"``.
 
     Returns:
         ``(executed, replaced)``: ``(n_cavs,)`` int64, the actions to execute, and ``(n_cavs,)`` bool,
         where ``executed`` differs from ``actions`` (never for an absent CAV).
     """
+    if hdv_cut_in not in ("all", "ahead", "none"):
+        raise ValueError(f"hdv_cut_in must be 'all', 'ahead' or 'none', got {hdv_cut_in!r}")
     chosen = np.asarray(actions)
     if chosen.shape != (n_cavs,):
         raise ValueError(f"actions must have shape ({n_cavs},), one per CAV; got {chosen.shape}")
@@ -149,9 +155,10 @@ def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, st
                        for fj, tj, xj, vj, lj in decided
                        if tj == to or (to != lane and fj == to and tj == lane)):
                 continue
-            if hdv_cut_in and to != lane and not all(  # rule 2c
+            if hdv_cut_in != "none" and to != lane and not all(  # rule 2c
                     pair_safe(x_new, v_new, length, xs[k] + vs[k] * dt, vs[k], lengths[k], dt, decel)
-                    for k in np.flatnonzero(hdv & (lanes == 2 * to - lane)).tolist()):
+                    for k in np.flatnonzero(hdv & (lanes == 2 * to - lane)).tolist()
+                    if hdv_cut_in == "all" or xs[k] + vs[k] * dt >= x_new):
                 continue
             pick = a
             break

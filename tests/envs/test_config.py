@@ -59,10 +59,12 @@ def test_relations_are_checked_in_the_configuration():
         TaskConfig(cav_safety="on")
     with pytest.raises(ValueError, match="action_mask must be true or false, got 1"):
         TaskConfig(action_mask=1)
-    with pytest.raises(ValueError, match="shield_hdv_cut_in=False is a rule of the shield: it needs "
+    with pytest.raises(ValueError, match="shield_hdv_cut_in='ahead' is a rule of the shield: it needs "
                                          "cav_safety='shield', got cav_safety='off'"):
-        TaskConfig(shield_hdv_cut_in=False)
-    assert not TaskConfig(cav_safety="shield", shield_hdv_cut_in=False).shield_hdv_cut_in
+        TaskConfig(shield_hdv_cut_in="ahead")
+    with pytest.raises(ValueError, match=r"shield_hdv_cut_in must be one of \['ahead', 'all', 'none'\], got False"):
+        TaskConfig(cav_safety="shield", shield_hdv_cut_in=False)
+    assert TaskConfig(cav_safety="shield", shield_hdv_cut_in="none").shield_hdv_cut_in == "none"
     # replacing a field checks the whole configuration again
     with pytest.raises(ValueError, match="cav_exits must give an exit"):
         OffRampConfig.from_kwargs({"n_cavs": 3}, base=OffRampConfig(cav_exits=(1, 2, 1, 2)))

@@ -94,15 +94,24 @@ def test_a_change_beside_an_hdv_two_lanes_over_is_refused():
     assert run_shield(s, 1, [compose(R_, KEEPV)]) == ([compose(R_, KEEPV)], [False])
 
 
-def test_without_rule_2c_an_hdv_two_lanes_over_blocks_nothing_and_the_target_lane_still_does():
-    s = scene((100.0, 20.0, 2), (101.0, 20.0, 0))
+@pytest.mark.parametrize("hdv_x, cut_in, kept", [
+    (101.0, "all", False), (101.0, "ahead", False), (101.0, "none", True),  # 1 m ahead of the CAV's front
+    (99.0, "all", False), (99.0, "ahead", True), (99.0, "none", True),  # 1 m behind: SUMO decides it after the CAV
+])
+def test_rule_2c_counts_the_hdvs_two_lanes_over_it_is_told_to(hdv_x, cut_in, kept):
+    s = scene((100.0, 20.0, 2), (hdv_x, 20.0, 0))  # CAV in lane 2 changes right into lane 1
     executed, replaced = shield(s, 1, np.array([compose(R_, KEEPV)]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX,
-                                hdv_cut_in=False)
-    assert executed.tolist() == [compose(R_, KEEPV)] and replaced.tolist() == [False]
+                                hdv_cut_in=cut_in)
+    assert executed.tolist() == [compose(R_, KEEPV) if kept else compose(K_, KEEPV)] and replaced.tolist() == [not kept]
+
+
+def test_without_rule_2c_the_target_lane_still_blocks_a_change():
     s = scene((100.0, 20.0, 2), (101.0, 20.0, 1))  # beside it in the target lane: the mask refuses the change
     executed, _ = shield(s, 1, np.array([compose(R_, KEEPV)]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX,
-                         hdv_cut_in=False)
+                         hdv_cut_in="none")
     assert executed.tolist() == [compose(K_, KEEPV)]
+    with pytest.raises(ValueError, match="hdv_cut_in must be 'all', 'ahead' or 'none', got True"):
+        shield(s, 1, np.array([0]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX, hdv_cut_in=True)
 
 
 def test_fallback_order():

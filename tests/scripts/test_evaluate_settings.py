@@ -161,7 +161,7 @@ def test_the_references_run_where_the_traffic_changes_not_where_only_the_learned
     trained = {"cav_safety": "shield", "action_mask": True, "w_success": 100.0, "n_hdvs": 10}
     monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
         "checkpoint", "gitsr/HighwayMerge-v0", trained, None))
-    settings = {"default": {}, "no shield": {"cav_safety": "off"}, "no 2c": {"shield_hdv_cut_in": False},
+    settings = {"default": {}, "no shield": {"cav_safety": "off"}, "no 2c": {"shield_hdv_cut_in": "none"},
                 "denser": {"n_hdvs": 14}}
     jobs = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", settings)
     refs = {(j["setting"], j["policy"]): j["env_kwargs"] for j in jobs if "policy" in j}
