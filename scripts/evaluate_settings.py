@@ -2,7 +2,8 @@
 with and without the shield, on one range of evaluation seeds; then tabulate, with a failure analysis.
 
 Issue 17's report (docs/results.md §7) comes from this script: the experiment picks nothing here, it only
-evaluates every trial's ``checkpoints/last.ckpt`` once per setting on the seeds given (the test range).
+evaluates every trial's ``checkpoints/last.ckpt`` (``--checkpoint best``: its ``best.ckpt``) once per setting
+on the seeds given (the test range).
 
     python scripts/evaluate_settings.py runs/experiments/driver_offramp --seed 7000 --episodes 100 \
         --output docs/results/driver_offramp/test
@@ -138,13 +139,15 @@ def reusable(job: dict[str, Any]) -> bool:
     return True
 
 
-def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings: dict[str, dict]) -> list[dict]:
-    trials = sorted(p for p in (experiment / "trials").iterdir() if (p / "checkpoints" / "last.ckpt").exists())
+def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings: dict[str, dict],
+             checkpoint: str = "last") -> list[dict]:
+    name = f"{checkpoint}.ckpt"
+    trials = sorted(p for p in (experiment / "trials").iterdir() if (p / "checkpoints" / name).exists())
     if not trials:
-        raise SystemExit(f"{experiment}: no trial with checkpoints/last.ckpt")
+        raise SystemExit(f"{experiment}: no trial with checkpoints/{name}")
     from gitsr.evaluation import resolve_policy
 
-    trained = resolve_policy(checkpoint=str(trials[0] / "checkpoints" / "last.ckpt"))  # the references' task
+    trained = resolve_policy(checkpoint=str(trials[0] / "checkpoints" / name))  # the references' task
     env_id = trained.env_id
     traffic = {k: v for k, v in trained.env_kwargs.items() if k not in NOT_FOR_REFERENCES}
     names = [slug(setting) for setting in settings]
@@ -154,7 +157,7 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings:
     for setting, kwargs in settings.items():
         env_kwargs = {**TASK_REWARD, **kwargs}
         for t in trials:
-            jobs.append({"checkpoint": str(t / "checkpoints" / "last.ckpt"), "env_kwargs": env_kwargs, "seed": seed,
+            jobs.append({"checkpoint": str(t / "checkpoints" / name), "env_kwargs": env_kwargs, "seed": seed,
                          "episodes": episodes, "setting": setting, "trial": t.name,
                          "output": str(output / f"{slug(setting)}--{t.name}.json")})
         if kwargs and set(kwargs) <= set(NOT_FOR_REFERENCES):
@@ -242,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--output", type=Path, required=True)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--checkpoint", choices=("last", "best"), default="last",
+                        help="each trial's last.ckpt (default) or best.ckpt (an experiment's validation kept it)")
     parser.add_argument("--settings", type=json.loads, default=None,
                         help="a JSON object, name -> env arguments, instead of the built-in settings")
     args = parser.parse_args(argv)
@@ -249,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
 
     check_seeds(args.seed, args.episodes)
     args.output.mkdir(parents=True, exist_ok=True)
-    jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS)
+    jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS, args.checkpoint)
     todo = [j for j in jobs if not reusable(j)]
     print(f"{len(jobs)} evaluations, {len(todo)} to run", flush=True)
     with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:

@@ -96,7 +96,11 @@ class ExperimentConfig:
             ``seed``, ``monitor``, ``mode``, ``save_best``, ``env_kwargs``): held-out greedy episodes during
             training, each validation's means appended to the trial's ``validation.jsonl`` (held-out learning
             curves, ``scripts/sample_efficiency.py --held-out``) and ``best.ckpt`` beside ``last.ckpt``. The
-            trial's evaluation still scores ``last.ckpt`` (default ``None``: no validation during training).
+            trial's evaluation scores ``last.ckpt`` unless ``eval_checkpoint`` says otherwise (default ``None``:
+            no validation during training).
+        eval_checkpoint: which checkpoint of a trial is evaluated: ``"last"`` (default, the end of training) or
+            ``"best"`` (``best.ckpt``, the one the ``validation`` kept by its ``monitor``: a selection on the
+            validation's seeds, so choose them apart from ``eval_seed``'s range).
     """
 
     name: str
@@ -115,6 +119,7 @@ class ExperimentConfig:
     checkpoint_every: int = 10
     max_retries: int = 1
     validation: dict[str, Any] | None = None
+    eval_checkpoint: str = "last"
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "ExperimentConfig":
@@ -139,6 +144,9 @@ class ExperimentConfig:
             names[name] = recipe
         if len(set(cfg.seeds)) != len(cfg.seeds):
             raise ValueError(f"{path}: seeds {cfg.seeds} repeat a seed")
+        if cfg.eval_checkpoint == "best" and (cfg.validation is None or cfg.validation.get("save_best") is False):
+            raise ValueError(f"{path}: eval_checkpoint 'best' needs a validation that keeps best.ckpt (validation "
+                             f"without save_best: false), got validation {cfg.validation!r}")
         if cfg.validation is not None:
             from gitsr.rl import Validation
 
@@ -239,6 +247,7 @@ def _check_types(path, data: dict) -> None:
         "validation": (lambda v: v is None or (isinstance(v, dict) and not {"log_file", "dirpath"} & set(v)),
                        "null or a mapping of gitsr.rl.Validation arguments but log_file and dirpath (the grid "
                        "sets them: the trial's validation.jsonl and checkpoints/)"),
+        "eval_checkpoint": (lambda v: v in ("last", "best"), "'last' or 'best'"),
     }
     for key, value in data.items():
         ok, want = checks[key]
@@ -264,7 +273,8 @@ def trial_fingerprint(cfg: ExperimentConfig, trial: Trial) -> dict:
                    "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
                    # only when set: the fingerprints of trials run before the key existed stay valid
                    **({"eval_env_kwargs": cfg.eval_env_kwargs} if cfg.eval_env_kwargs else {}),
-                   **({"validation": cfg.validation} if cfg.validation is not None else {})}
+                   **({"validation": cfg.validation} if cfg.validation is not None else {}),
+                   **({"eval_checkpoint": cfg.eval_checkpoint} if cfg.eval_checkpoint != "last" else {})}
     # as done.json and resume/meta.json hold it (JSON: a tuple is a list, a date a string), so that it compares
     return json.loads(json.dumps(fingerprint, default=str))
 
@@ -506,6 +516,8 @@ class _Attempt:
     def __init__(self, store: Storage, name: str, fingerprint: dict, folder: Path) -> None:
         self.store, self.rel, self.fingerprint, self.folder = store, f"trials/{name}", fingerprint, folder
         self.last = folder / "checkpoints" / "last.ckpt"
+        self.best = folder / "checkpoints" / "best.ckpt"  # a Validation's (an experiment's ``validation``)
+        self.validations = folder / "validation.jsonl"
         self.prior = folder / ".metrics-before-resume.csv"  # the rows of the attempts this one resumes
         self.metrics = folder / "csv" / "version_0" / "metrics.csv"
         self.log = folder / "fit.log"
@@ -534,11 +546,31 @@ class _Attempt:
         if rows is not None:
             self.prior.write_bytes(rows)
             _write_csv(self.prior, _up_to_epoch(_read_csv(self.prior), epoch))
+        self._restore_validation(epoch)
         before = self.store.read_bytes(f"{self.rel}/resume/fit.log") or b""
         self.log.write_bytes(before + f"[gitsr experiment] resuming from the checkpoint of episode {epoch + 1}\n"
                                       .encode())
         self.seen = self._stamp()  # not uploaded again
         return epoch
+
+    def _restore_validation(self, epoch: int) -> None:
+        """The validations the resume checkpoint of ``epoch`` holds: their records (``validation.jsonl``, which the
+        resumed run appends to) and ``best.ckpt`` where it is of that episode or before."""
+        from gitsr.rl.checkpoint import NotACheckpointError, load_checkpoint
+
+        records = self.store.read_bytes(f"{self.rel}/resume/validation.jsonl")
+        if records is not None:
+            kept = [line for line in records.decode().splitlines()
+                    if line.strip() and json.loads(line).get("episode", 0) <= epoch + 1]
+            self.validations.write_text("".join(line + "\n" for line in kept))
+        best = self.store.read_bytes(f"{self.rel}/resume/best.ckpt")
+        if best is not None:
+            self.best.write_bytes(best)
+            try:
+                if int(load_checkpoint(self.best)["epoch"]) > epoch:  # of episodes the resumed run trains again
+                    self.best.unlink()
+            except (NotACheckpointError, KeyError, TypeError, ValueError):
+                self.best.unlink()
 
     def _stamp(self) -> tuple | None:
         try:
@@ -563,6 +595,11 @@ class _Attempt:
         self.store.upload(staged, f"{self.rel}/resume/metrics.csv")
         if self.log.is_file():
             self.store.upload(self.log, f"{self.rel}/resume/fit.log")
+        for extra in (self.validations, self.best):  # an experiment's validation: its records and best.ckpt
+            try:
+                self.store.write_bytes(f"{self.rel}/resume/{extra.name}", extra.read_bytes())
+            except FileNotFoundError:
+                pass
         self.store.write_bytes(f"{self.rel}/resume/last.ckpt", data)
         self.store.write_text(f"{self.rel}/resume/meta.json", json.dumps({"config": self.fingerprint, "node": _node()}))
         self.seen = stamp
@@ -631,7 +668,11 @@ def run_trial(cfg: ExperimentConfig, trial: Trial, spec: StorageSpec, recipe_tex
         if not attempt.last.is_file():
             raise RuntimeError(f"trial {trial.name}: gitsr fit exited 0 but wrote no {attempt.last.name}")
         attempt.sync()  # the final checkpoint, should the evaluation fail (a storage error here fails the attempt)
-        _evaluate(cfg, ["--checkpoint", str(attempt.last)], folder / "eval.json", f"trial {trial.name}", env=env)
+        scored = attempt.best if cfg.eval_checkpoint == "best" else attempt.last
+        if not scored.is_file():
+            raise RuntimeError(f"trial {trial.name}: eval_checkpoint 'best' but the run kept no {scored.name} (no "
+                               "validation improved on the one its resume checkpoint recorded)")
+        _evaluate(cfg, ["--checkpoint", str(scored)], folder / "eval.json", f"trial {trial.name}", env=env)
         done = {"trial": trial.name, "recipe": trial.recipe, "seed": trial.seed, "seconds": time.time() - start,
                 "node": _node(), "resumed_from_episode": None if resumed is None else resumed + 1,
                 "gpus": env["CUDA_VISIBLE_DEVICES"], "storage": store.via, "config": fingerprint}

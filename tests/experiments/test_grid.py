@@ -184,6 +184,8 @@ def test_two_recipes_with_one_name_are_refused(tmp_path):
     ("name: x\nrecipes: [gitsr]\nvalidation: {log_file: a.jsonl}\n", "validation must be null or a mapping of"),
     ("name: x\nrecipes: [gitsr]\nvalidation: {episods: 2}\n", "validation: .*unexpected keyword argument 'episods'"),
     ("name: x\nrecipes: [gitsr]\nvalidation: {monitor: speed}\n", "validation: Validation monitor must be one of"),
+    ("name: x\nrecipes: [gitsr]\neval_checkpoint: best\n", "eval_checkpoint 'best' needs a validation that keeps"),
+    ("name: x\nrecipes: [gitsr]\neval_checkpoint: first\n", "eval_checkpoint must be 'last' or 'best'"),
 ])
 def test_malformed_experiment_files_are_one_line_before_any_folder(text, match, tmp_path):
     path = tmp_path / "e.yaml"

@@ -178,3 +178,52 @@ def test_a_retry_resumes_from_the_storage_and_keeps_one_metrics_file(tmp_path, m
     store.write_text(f"{rel}/resume/meta.json", json.dumps({"config": {**fingerprint, "seed": 1}}))
     assert grid.run_trial(cfg, trial, spec, recipe, fingerprint)["resumed_from_episode"] is None
     assert not any(a.startswith("--ckpt_path=") for a in runs[1])
+
+
+@pytest.mark.parametrize("best_epoch, kept", [(1, True), (2, False)])
+def test_a_retry_keeps_the_validations_its_checkpoint_holds_and_scores_best_ckpt(best_epoch, kept, tmp_path,
+                                                                                  monkeypatch):
+    """An experiment's validation across a retry: the records up to the resume checkpoint's episode, and
+    best.ckpt only where it is of that episode or before (a later one is of episodes trained again)."""
+    import torch
+
+    from gitsr.experiments import ExperimentConfig, Trial, grid
+
+    cfg = ExperimentConfig(name="e", recipes=["madqn"], seeds=[0], root=str(tmp_path / "runs"), references=[],
+                           validation={"every_n_episodes": 1, "episodes": 1}, eval_checkpoint="best")
+    trial = Trial("madqn", 0)
+    fingerprint = grid.trial_fingerprint(cfg, trial)
+    assert fingerprint["eval_checkpoint"] == "best" and fingerprint["validation"]["every_n_episodes"] == 1
+    spec = StorageSpec.for_driver(cfg.location)
+    store, rel = spec.open(), "trials/madqn-seed0"
+
+    def checkpoint(epoch: int) -> bytes:
+        path = tmp_path / f"c{epoch}.ckpt"
+        torch.save({"epoch": epoch, "state_dict": {}, "hyper_parameters": {"_class_path": "gitsr.rl.MADQN"}}, path)
+        return path.read_bytes()
+
+    store.write_bytes(f"{rel}/resume/last.ckpt", checkpoint(1))  # two episodes trained
+    store.write_bytes(f"{rel}/resume/best.ckpt", checkpoint(best_epoch))
+    store.write_text(f"{rel}/resume/validation.jsonl", "".join(json.dumps({"episode": e, "val/success_rate": 0.1 * e})
+                                                                + "\n" for e in (1, 2, 3)))
+    store.write_text(f"{rel}/resume/meta.json", json.dumps({"config": fingerprint}))
+    seen, scored = {}, []
+
+    def fake_fit(self, args, env):
+        seen["validations"] = self.validations.read_text()
+        seen["best"] = self.best.is_file()
+        with open(self.validations, "a") as f:  # as gitsr.rl.Validation appends
+            f.write(json.dumps({"episode": 3, "val/success_rate": 0.9}) + "\n")
+        self.best.write_bytes(checkpoint(2))
+        return 0
+
+    monkeypatch.setattr(grid._Attempt, "run", fake_fit)
+    monkeypatch.setattr(grid, "_evaluate", lambda cfg, who, out, what, env=None: (scored.append(who),
+                                                                                  out.write_text("{}")))
+    grid.run_trial(cfg, trial, spec, cfg.recipe_path("madqn").read_text(), fingerprint)
+    assert [json.loads(line)["episode"] for line in seen["validations"].splitlines()] == [1, 2]  # not episode 3
+    assert seen["best"] is kept
+    assert scored[0][0] == "--checkpoint" and scored[0][1].endswith("checkpoints/best.ckpt")
+    folder = tmp_path / "runs" / "e" / "trials" / "madqn-seed0"
+    assert [json.loads(line)["episode"] for line in (folder / "validation.jsonl").read_text().splitlines()] == [1, 2, 3]
+    assert (folder / "checkpoints" / "best.ckpt").is_file()

@@ -62,6 +62,8 @@ def test_jobs_refuse_an_experiment_without_trained_trials(script, tmp_path):
     (tmp_path / "trials" / "x-seed0").mkdir(parents=True)
     with pytest.raises(SystemExit, match="no trial with checkpoints/last.ckpt"):
         script.jobs_for(tmp_path, 7000, 10, tmp_path / "out", script.SETTINGS)
+    with pytest.raises(SystemExit, match="no trial with checkpoints/best.ckpt"):
+        script.jobs_for(tmp_path, 7000, 10, tmp_path / "out", script.SETTINGS, "best")
 
 
 @pytest.fixture(scope="module")
