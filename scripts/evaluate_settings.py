@@ -140,7 +140,7 @@ def reusable(job: dict[str, Any]) -> bool:
 
 
 def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings: dict[str, dict],
-             checkpoint: str = "last") -> list[dict]:
+             checkpoint: str = "last", references: tuple[str, ...] = REFERENCES) -> list[dict]:
     name = f"{checkpoint}.ckpt"
     trials = sorted(p for p in (experiment / "trials").iterdir() if (p / "checkpoints" / name).exists())
     if not trials:
@@ -163,7 +163,7 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings:
         if kwargs and set(kwargs) <= set(NOT_FOR_REFERENCES):
             continue  # the learned system's own (its shield, what it observes): the references' "default" row stands
         ref_kwargs = {**traffic, **{k: v for k, v in env_kwargs.items() if k not in TASK_REWARD}}
-        for ref in REFERENCES:
+        for ref in references:
             jobs.append({"policy": ref, "env_id": env_id, "env_kwargs": ref_kwargs, "seed": seed, "episodes": episodes,
                          "setting": setting, "trial": ref, "output": str(output / f"{slug(setting)}--{ref}.json")})
     return jobs
@@ -245,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--output", type=Path, required=True)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--references", nargs="*", choices=REFERENCES, default=list(REFERENCES),
+                        help="the reference policies to run beside (default all)")
     parser.add_argument("--checkpoint", choices=("last", "best"), default="last",
                         help="each trial's last.ckpt (default) or best.ckpt (an experiment's validation kept it)")
     parser.add_argument("--settings", type=json.loads, default=None,
@@ -254,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
 
     check_seeds(args.seed, args.episodes)
     args.output.mkdir(parents=True, exist_ok=True)
-    jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS, args.checkpoint)
+    jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS, args.checkpoint,
+                    tuple(args.references))
     todo = [j for j in jobs if not reusable(j)]
     print(f"{len(jobs)} evaluations, {len(todo)} to run", flush=True)
     with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:

@@ -171,3 +171,5 @@ def test_the_references_run_where_the_traffic_changes_not_where_only_the_learned
     assert refs["default", "sumo"] == {"n_hdvs": 10} and refs["denser", "keep"] == {"n_hdvs": 14}
     trials = [(j["setting"], j["trial"]) for j in jobs if "checkpoint" in j]
     assert len(trials) == 8 and ("no 2c", "driver-seed1") in trials
+    fewer = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", settings, references=("sumo",))
+    assert sorted(j["setting"] for j in fewer if "policy" in j) == ["default", "denser"]
