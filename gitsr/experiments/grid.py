@@ -560,8 +560,14 @@ class _Attempt:
 
         records = self.store.read_bytes(f"{self.rel}/resume/validation.jsonl")
         if records is not None:
-            kept = [line for line in records.decode().splitlines()
-                    if line.strip() and json.loads(line).get("episode", 0) <= epoch + 1]
+            kept = []
+            for line in records.decode(errors="replace").splitlines():
+                try:
+                    episode = json.loads(line).get("episode")
+                except (json.JSONDecodeError, AttributeError):
+                    continue  # a line cut short by the node's end: not a record
+                if isinstance(episode, int) and episode <= epoch + 1:
+                    kept.append(line)
             self.validations.write_text("".join(line + "\n" for line in kept))
         best = self.store.read_bytes(f"{self.rel}/resume/best.ckpt")
         if best is not None:

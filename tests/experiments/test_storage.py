@@ -205,7 +205,7 @@ def test_a_retry_keeps_the_validations_its_checkpoint_holds_and_scores_best_ckpt
     store.write_bytes(f"{rel}/resume/last.ckpt", checkpoint(1))  # two episodes trained
     store.write_bytes(f"{rel}/resume/best.ckpt", checkpoint(best_epoch))
     store.write_text(f"{rel}/resume/validation.jsonl", "".join(json.dumps({"episode": e, "val/success_rate": 0.1 * e})
-                                                                + "\n" for e in (1, 2, 3)))
+                                                                + "\n" for e in (1, 2, 3)) + '{"episode": 2, "val/su')
     store.write_text(f"{rel}/resume/meta.json", json.dumps({"config": fingerprint}))
     seen, scored = {}, []
 
