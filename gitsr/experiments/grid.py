@@ -95,7 +95,7 @@ class ExperimentConfig:
         validation: :class:`gitsr.rl.Validation` arguments for every trial (``every_n_episodes``, ``episodes``,
             ``seed``, ``monitor``, ``mode``, ``save_best``, ``env_kwargs``): held-out greedy episodes during
             training, each validation's means appended to the trial's ``validation.jsonl`` (held-out learning
-            curves, ``scripts/sample_efficiency.py --held-out``) and ``best.ckpt`` beside ``last.ckpt``. The
+            curves: ``scripts/sample_efficiency.py``) and ``best.ckpt`` beside ``last.ckpt``. The
             trial's evaluation scores ``last.ckpt`` unless ``eval_checkpoint`` says otherwise (default ``None``:
             no validation during training).
         eval_checkpoint: which checkpoint of a trial is evaluated: ``"last"`` (default, the end of training) or
