@@ -66,6 +66,7 @@ from __future__ import annotations
 import numpy as np
 
 from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, LON_DECELERATE, N_ACTIONS, N_LON, compose, split
+from gitsr.envs.config import HDV_CUT_IN
 from gitsr.envs.masking import MIN_GAP, action_mask
 from gitsr.envs.observation import VehicleState
 
@@ -120,7 +121,7 @@ def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, st
         ``(executed, replaced)``: ``(n_cavs,)`` int64, the actions to execute, and ``(n_cavs,)`` bool,
         where ``executed`` differs from ``actions`` (never for an absent CAV).
     """
-    if hdv_cut_in not in ("all", "ahead", "none"):
+    if hdv_cut_in not in HDV_CUT_IN:
         raise ValueError(f"hdv_cut_in must be 'all', 'ahead' or 'none', got {hdv_cut_in!r}")
     chosen = np.asarray(actions)
     if chosen.shape != (n_cavs,):
