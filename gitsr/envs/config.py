@@ -27,7 +27,8 @@ from typing import Any, ClassVar, Mapping, Sequence, TypeVar
 from gitsr.envs.arguments import Number, check_numbers
 from gitsr.envs.sumo import BACKENDS
 
-__all__ = ["TaskConfig", "OffRampConfig", "MergeConfig", "OWNED_SUMO_OPTIONS", "CAV_SAFETY_MODES"]
+__all__ = ["TaskConfig", "OffRampConfig", "MergeConfig", "OWNED_SUMO_OPTIONS", "CAV_SAFETY_MODES", "POLICY_ONLY",
+           "reference_env_kwargs"]
 
 C = TypeVar("C", bound="TaskConfig")
 
@@ -50,6 +51,19 @@ OWNED_SUMO_OPTIONS = frozenset({
 CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512), "shield": (0, 0)}
 #: the shield's rule 2c: which HDVs two lanes over may change into a CAV's target lane (``shield_hdv_cut_in``)
 HDV_CUT_IN = ("all", "ahead", "none")
+#: env arguments only a learned policy reads: its action mask (and the route mask, which is part of it) and its
+#: route input. The reference policies (random, keep lane, SUMO's driver) read neither.
+POLICY_ONLY = ("action_mask", "route_observation", "route_mask")
+
+
+def reference_env_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The env arguments a reference policy is evaluated with, on the task a learned policy is evaluated on with
+    ``kwargs``: those but :data:`POLICY_ONLY`, and ``shield_hdv_cut_in`` (a rule of the shield) where they do not
+    turn the shield on. What is left (the traffic, the reward, a safety setting given) is the references' task."""
+    out = {k: v for k, v in kwargs.items() if k not in POLICY_ONLY}
+    if out.get("cav_safety") != "shield":
+        out.pop("shield_hdv_cut_in", None)
+    return out
 
 
 
@@ -125,6 +139,12 @@ class TaskConfig:
             task's point of no return (its diverge; the end of the acceleration lane, for every CAV) over
             ``road_length``, clipped to ``[0, 1]``; zeros for a CAV not on the road. Default ``False`` (the paper's
             observation, unchanged).
+        route_mask: with ``action_mask=True``, also mask a lane change that adds a lane to cross to the CAV's
+            goal lane (by the same lanes as ``route_observation``) while the CAV is within ``route_horizon`` of
+            where it must be in that lane: off-ramp, a change away from lane 0 before the CAV's own diverge;
+            merge, a change onto the acceleration lane (and a ramp CAV's, which has no lane to go back to).
+            SUMO's own strategic lane changing makes no such change. Part of the reported system, as the mask
+            is. Default ``False``.
         network_cache: folder for built road networks (default ``$XDG_CACHE_HOME/gitsr/networks`` or
             ``~/.cache/gitsr/networks``; where that cannot be written, a folder in the temporary
             directory, with a warning).
@@ -165,6 +185,7 @@ class TaskConfig:
     shield_hdv_cut_in: str = choice("all", HDV_CUT_IN)
     action_mask: bool = choice(False, (False, True))
     route_observation: bool = choice(False, (False, True))
+    route_mask: bool = choice(False, (False, True))
     network_cache: str | os.PathLike | None = None
     sumo_args: tuple[str, ...] = ()
     render_mode: str | None = choice(None, (None, "rgb_array"))
@@ -182,7 +203,7 @@ class TaskConfig:
             value = getattr(self, f.name)
             # `True in (1,)` holds and `1 in (True,)` too: the choices are compared by type as well
             if options is not None and not any(value is o or (type(value) is type(o) and value == o) for o in options):
-                if f.name in ("action_mask", "route_observation"):
+                if f.name in ("action_mask", "route_observation", "route_mask"):
                     raise ValueError(f"{f.name} must be true or false, got {value!r}")
                 shown = [o for o in options if o is not None]
                 raise ValueError(f"{f.name} must be one of {sorted(shown) if f.name != 'sumo_backend' else shown}"
@@ -209,6 +230,9 @@ class TaskConfig:
         if self.shield_hdv_cut_in != "all" and self.cav_safety != "shield":
             raise ValueError(f"shield_hdv_cut_in={self.shield_hdv_cut_in!r} is a rule of the shield: it needs "
                              f"cav_safety='shield', got cav_safety={self.cav_safety!r}")
+        if self.route_mask and not self.action_mask:
+            raise ValueError("route_mask=True masks lane changes in the observation's action_mask: it needs "
+                             "action_mask=True")
 
     @classmethod
     def numbers(cls) -> dict[str, Number]:

@@ -201,8 +201,8 @@ class HighwayMergeEnv(SumoTask):
     ``ramp_length=100``, ``v_max=25``, ``step_length=0.5``, ``hdv_depart_speed=5``, ``cav_depart_speed=10``,
     ``depart_window=10``, ``accel=3``, ``decel=3``, ``perception_range=50``, ``grid_cells=51``,
     ``w_speed=3``, ``w_collision=9``, ``w_merge=5``, ``max_episode_steps=200``, ``cav_control``,
-    ``cav_safety``, ``shield_hdv_cut_in``, ``action_mask``, ``route_observation``, ``network_cache``, ``sumo_args``,
-    ``render_mode``, ``sumo_backend``;
+    ``cav_safety``, ``shield_hdv_cut_in``, ``action_mask``, ``route_observation``, ``route_mask``, ``network_cache``,
+    ``sumo_args``, ``render_mode``, ``sumo_backend``;
     checked as a whole first, as in the off-ramp task (``MergeConfig.numbers()``).
     """
 
@@ -326,12 +326,12 @@ class HighwayMergeEnv(SumoTask):
     def _arrival_outcome(self, i: int) -> int:
         return EXITED  # reached the road's end
 
-    def _route_need(self) -> tuple[np.ndarray, np.ndarray]:
-        # a ramp CAV in row 0 (the ramp, then the acceleration lane) has one lane to cross before the
-        # acceleration lane ends; on the main road, none
+    def _route_need(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        # any CAV in row 0 (the ramp, then the acceleration lane) has one lane to cross before the acceleration
+        # lane ends: a ramp CAV not yet merged, and a main-road CAV that changed onto the acceleration lane
         state, n = self._state, self.n_cavs
-        lanes = ((np.arange(n) < self.n_ramp_cavs) & (state.lane[:n] == 0)).astype(np.float64)
-        return lanes, self.network.accel_end - state.x[:n]
+        rows = state.lane[:n] if rows is None else rows
+        return (np.asarray(rows) == 0).astype(np.float64), self.network.accel_end - state.x[:n]
 
     def _cav_terms(self) -> dict[str, list[float]]:
         tracker = self.tracker

@@ -100,20 +100,20 @@ class HighwayOffRampEnv(SumoTask):
     **Arguments** are the fields of :class:`~gitsr.envs.config.OffRampConfig` (those every task has in
     :class:`~gitsr.envs.config.TaskConfig`), given as keywords or as a configuration
     (``HighwayOffRampEnv(OffRampConfig(n_hdvs=6))``): ``n_cavs=4``, ``n_hdvs=10``, ``cav_exits`` (default the CAVs
-    split evenly over the exits in order, ``(1, 1, 2, 2)``), ``road_length=400``, ``n_lanes=3``, ``exits=(250,
-    370)``, ``v_max=25``, ``step_length=0.5``, ``hdv_depart_speed=5``, ``cav_depart_speed=10``, ``depart_window=10``,
+    split evenly over the exits in order, ``(1, 1, 2, 2)``), ``road_length=400``, ``n_lanes=3``, ``exits=(250, 370)``,
+    ``v_max=25``, ``step_length=0.5``, ``hdv_depart_speed=5``, ``cav_depart_speed=10``, ``depart_window=10``,
     ``accel=3``, ``decel=3``, ``perception_range=50``, ``grid_cells=51``, ``intention_length=50``, ``w_speed=3``,
     ``w_collision=9``, ``w_intention=15``, ``w_success=0``, ``max_episode_steps=200``, ``cav_control="agent"``,
     ``cav_safety="off"``, ``shield_hdv_cut_in="all"``, ``action_mask=False``, ``route_observation=False``,
-    ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend="auto"``. The configuration is checked as a
-    whole first, before a road is built or SUMO started: every numeric field (finite, an integer where a count, in
-    its range; ``OffRampConfig.numbers()``), the choices, the relations; a ``ValueError`` names the field, and an
-    unknown field is refused with the known ones named. ``cav_control="sumo"``: SUMO drives the CAVs along their exit
-    routes with its own models and actions are ignored (the SUMO-native reference policy). ``cav_safety``: ``"off"``
-    (the paper's setting), ``"sumo"`` (SUMO's safety rules bound the commands) or ``"shield"`` (the joint action made
-    safe first; ``info["executed_action"]`` and ``info["shield_replaced"]``); a collision-free task is a different
-    task: report which setting a figure belongs to. ``render_mode="rgb_array"``: :meth:`render` returns a top-down
-    frame of the road (HDVs green, CAVs coloured by their exit, collisions marked).
+    ``route_mask=False``, ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend="auto"``. The
+    configuration is checked as a whole first, before a road is built or SUMO started: every numeric field (finite, an
+    integer where a count, in its range; ``OffRampConfig.numbers()``), the choices, the relations; a ``ValueError``
+    names the field, and an unknown field is refused with the known ones named. ``cav_control="sumo"``: SUMO drives
+    the CAVs along their exit routes with its own models and actions are ignored (the SUMO-native reference policy).
+    ``cav_safety``: ``"off"`` (the paper's setting), ``"sumo"`` (SUMO's safety rules bound the commands) or
+    ``"shield"`` (the joint action made safe first; ``info["executed_action"]`` and ``info["shield_replaced"]``); a
+    collision-free task is a different task: report which setting a figure belongs to. ``render_mode="rgb_array"``:
+    :meth:`render` returns a top-down frame of the road (HDVs green, CAVs coloured by their exit, collisions marked).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
@@ -205,11 +205,11 @@ class HighwayOffRampEnv(SumoTask):
             return EXITED  # on its own ramp: done, off the road
         raise RuntimeError(f"{vid} is on lane {lane_id!r}, neither the main road nor its own ramp")
 
-    def _route_need(self) -> tuple[np.ndarray, np.ndarray]:
+    def _route_need(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         # lane 0 leads onto the ramps: the lanes to cross are the lane index, until the CAV's own diverge;
         # past it in the main road nothing can be mended: the most lanes, at full pressure (a constant)
         state, n = self._state, self.n_cavs
-        lanes = state.lane[:n].astype(np.float64)
+        lanes = np.asarray(state.lane[:n] if rows is None else rows).astype(np.float64)
         dist = np.asarray(self._exit_x) - state.x[:n]
         past = dist < 0
         return np.where(past, self.network.n_lanes - 1, lanes), np.where(past, 0.0, dist)

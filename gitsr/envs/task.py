@@ -229,10 +229,11 @@ class SumoTask(gym.Env):
         """Whether CAV ``i``, due its milestone, reached it by being in observation row ``row`` now."""
         return False
 
-    def _route_need(self) -> tuple[np.ndarray, np.ndarray]:
+    def _route_need(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """For each CAV ``(lanes it still has to cross to its goal lane, m left to where it must be in it)``,
         ``(n_cavs,)`` each (read for CAVs on the road only): the route shaping's potential
-        (:meth:`route_potential`). Default none: no lane to cross."""
+        (:meth:`route_potential`). ``rows``: the observation rows to judge the CAVs in, ``(n_cavs,)`` (default
+        where they are; the route mask asks about the row of a lane change). Default none: no lane to cross."""
         return np.zeros(self.n_cavs), np.full(self.n_cavs, np.inf)
 
     def route_potential(self) -> np.ndarray:
@@ -446,8 +447,25 @@ class SumoTask(gym.Env):
         """``(n_cavs, 9)`` int8: which actions each CAV may take now (:func:`gitsr.envs.masking.action_mask`:
         lane changes that exist, gaps that are safe; keep lane and decelerate is always allowed)."""
         cfg = self.config
-        return action_mask(self._state, self.n_cavs, self._can_change(), self.step_length, cfg.accel, cfg.decel,
+        mask = action_mask(self._state, self.n_cavs, self._can_change(), self.step_length, cfg.accel, cfg.decel,
                            self.network.v_max)
+        if cfg.route_mask:
+            self._mask_route(mask)
+        return mask
+
+    def _mask_route(self, mask: np.ndarray) -> None:
+        """``route_mask=True``, in place: a CAV on the road within ``route_horizon`` of where it must be in its goal
+        lane may not make a lane change that adds a lane to cross to it (:meth:`_route_need` for the row of the
+        change), as SUMO's strategic lane changing does not. Keep lane is never masked here."""
+        n, state = self.n_cavs, self._state
+        lanes, dist = self._route_need()
+        near = state.present[:n] & (np.asarray(dist, np.float64) < self.config.route_horizon)
+        rows = state.lane[:n].astype(np.int64)
+        for lat in (LAT_LEFT, LAT_RIGHT):
+            after, _ = self._route_need(rows + LANE_CHANGE[lat])
+            away = near & (np.asarray(after) > np.asarray(lanes))
+            columns = np.array([compose(lat, lon) for lon in range(N_LON)])
+            mask[np.ix_(np.flatnonzero(away), columns)] = 0
 
     def _can_change(self) -> np.ndarray:
         """``(n_cavs, 3)`` bool by lateral part: whether it leads to a lane the env would change to (keep: always)."""

@@ -338,11 +338,19 @@ def _trial_folder(cfg: ExperimentConfig, trial: Trial) -> Path:
     return (cfg.folder / "trials" / trial.name).resolve()
 
 
-def evaluation_env(cfg: ExperimentConfig) -> tuple[str | None, dict[str, Any]]:
-    """``(env id, env arguments)`` of every evaluation, the trials' and the references': the env the overrides
-    give the trials (:func:`_overrides_env`), updated by ``eval_env_kwargs``."""
+def evaluation_env(cfg: ExperimentConfig, reference: bool = False) -> tuple[str | None, dict[str, Any]]:
+    """``(env id, env arguments)`` of the trials' evaluations: the env the overrides give the trials
+    (:func:`_overrides_env`), updated by ``eval_env_kwargs``. With ``reference``, the references' on the same task:
+    without what only a learned policy reads (:func:`gitsr.envs.config.reference_env_kwargs`)."""
     env_id, kwargs = _overrides_env(cfg)
-    return env_id, {**kwargs, **cfg.eval_env_kwargs}
+    kwargs = {**kwargs, **cfg.eval_env_kwargs}
+    return env_id, _reference_kwargs(kwargs) if reference else kwargs
+
+
+def _reference_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    from gitsr.envs.config import reference_env_kwargs
+
+    return reference_env_kwargs(kwargs)
 
 
 def _overrides_env(cfg: ExperimentConfig) -> tuple[str | None, dict[str, Any]]:
@@ -382,16 +390,18 @@ def _yaml_value(value: Any, key: str) -> Any:
         raise ValueError(f"overrides {key}: {value!r} is not valid YAML") from None
 
 
-def _env_args(cfg: ExperimentConfig) -> list[str]:
+def _env_args(cfg: ExperimentConfig, reference: bool = False) -> list[str]:
     """``gitsr evaluate``'s ``--env`` and ``--env-kwargs`` of :func:`evaluation_env`. For a checkpoint they update the
-    env it was trained on, which the overrides already set: the same env as the references'."""
-    env_id, kwargs = evaluation_env(cfg)
+    env it was trained on, which the overrides already set: the task of the references too."""
+    env_id, kwargs = evaluation_env(cfg, reference)
     return [*(["--env", env_id] if env_id else []), *(["--env-kwargs", json.dumps(kwargs)] if kwargs else [])]
 
 
-def _evaluate(cfg: ExperimentConfig, who: list[str], out: Path, what: str, env: dict | None = None) -> None:
-    """``gitsr evaluate`` of a checkpoint or reference policy on the experiment's held-out seeds and env."""
-    who = [*who, *_env_args(cfg)]
+def _evaluate(cfg: ExperimentConfig, who: list[str], out: Path, what: str, env: dict | None = None,
+              reference: bool = False) -> None:
+    """``gitsr evaluate`` of a checkpoint or (``reference``) a reference policy on the experiment's held-out seeds
+    and env."""
+    who = [*who, *_env_args(cfg, reference)]
     proc = subprocess.run([sys.executable, "-m", "gitsr.cli", "evaluate", *who, "--episodes", str(cfg.eval_episodes),
                            "--seed", str(cfg.eval_seed), "--per-episode", "--output", str(out)],
                           capture_output=True, text=True, env=env, cwd=out.parent.parent,  # never a folder holding gitsr/
@@ -691,8 +701,9 @@ def run_reference(cfg: ExperimentConfig, policy: str, spec: StorageSpec) -> dict
     with scratch_folder(policy) as scratch:
         out = scratch / "reference" / f"{policy}.json"
         out.parent.mkdir()
-        # on the trials' task: _evaluate adds the env of evaluation_env, as for the trials
-        _evaluate(cfg, ["--policy", policy], out, f"reference {policy}", env={**os.environ, **_device_env(cfg)})
+        # on the trials' task: _evaluate adds the env of evaluation_env, less what only a learned policy reads
+        _evaluate(cfg, ["--policy", policy], out, f"reference {policy}", env={**os.environ, **_device_env(cfg)},
+                  reference=True)
         store.upload(out, f"reference/{policy}.json")
     return {"reference": policy}
 
@@ -724,15 +735,20 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
     about 0.3 s a recipe.
     """
     from gitsr.cli import resolve_recipe_args
-    from gitsr.envs import ENV_ID, check_env_args  # check_env_args: as gitsr fit and gitsr evaluate check them
+    from gitsr.envs import ENV_ID, check_env_args, task_class  # check_env_args: as gitsr fit and gitsr evaluate
+
+    def config_check(env_id: str, kwargs: dict[str, Any]) -> None:
+        check_env_args(env_id, kwargs)  # the keys; then the values and their relations, as the task checks them
+        if "config" not in kwargs:
+            task_class(env_id).Config.from_kwargs(kwargs)  # type: ignore[attr-defined]
 
     def env_check(env_id: str, trained: dict[str, Any], what: str) -> None:
         try:  # the trial's own env first: a bad key there is the recipe's or an override's, not eval_env_kwargs'
-            check_env_args(env_id, trained)
+            config_check(env_id, trained)
         except ValueError as exc:
             raise ValueError(f"{what}: data.env_id / data.env_kwargs: {_one_line(exc)}") from None
         try:
-            check_env_args(env_id, {**trained, **cfg.eval_env_kwargs})
+            config_check(env_id, {**trained, **cfg.eval_env_kwargs})
         except ValueError as exc:
             raise ValueError(f"{what}: eval_env_kwargs: {_one_line(exc)}") from None
 
@@ -766,8 +782,12 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
                 raise ValueError(f"trial {trial.name}: model: {exc}") from None
             learners_checked.add(trial.recipe)
     if references and cfg.references:
-        env_id, kwargs = _overrides_env(cfg)
-        env_check(env_id or ENV_ID, kwargs, f"references {cfg.references}")
+        env_id, kwargs = evaluation_env(cfg, reference=True)
+        try:
+            config_check(env_id or ENV_ID, kwargs)
+        except ValueError as exc:
+            raise ValueError(f"references {cfg.references}: their env (the overrides' and eval_env_kwargs', less "
+                             f"what only a learned policy reads) {kwargs}: {_one_line(exc)}") from None
 
 
 def start_local_ray() -> None:
@@ -871,7 +891,7 @@ def _run_locked(cfg: ExperimentConfig) -> dict:
         else:
             status[t.name] = {"status": "skipped (finished before)"}
     refs = []
-    env_id, env_kwargs = evaluation_env(cfg)
+    env_id, env_kwargs = evaluation_env(cfg, reference=True)
     for p in cfg.references:
         ran = store.read_json(f"reference/{p}.json")
         if not isinstance(ran, dict):

@@ -24,10 +24,12 @@ ABLATION_PAIRS = {"gitsr": "gitsr_scenecentric", "madqn_scene": "madqn_scene_sce
 PAPER_COMPARISONS = [("gitsr", "madqn"), ("gitsr", "madqn_transformer"), ("madqn_transformer", "madqn"),
                      *ABLATION_PAIRS.items()]
 COMPARED = ("success_rate", "collisions", "mean_speed", "return")
-# env arguments that change what a policy observes, where files go or how SUMO is reached, not the task it is
-# scored on: an ablation without action masks (action_mask) is evaluated on the same task as its full recipe, a
-# recipe that observes the route (route_observation) on the same task as one that does not
-NOT_THE_TASK = ("action_mask", "route_observation", "network_cache", "render_mode", "sumo_backend")
+# env arguments that change what a policy observes (or, under the shield, which of its actions run), where files
+# go or how SUMO is reached, not the task it is scored on: an ablation without action masks (action_mask) is
+# evaluated on the same task as its full recipe, a recipe that observes the route (route_observation) or masks by
+# it (route_mask) on the same task as one that does not, and so is one whose shield judges rule 2c otherwise
+NOT_THE_TASK = ("action_mask", "route_observation", "route_mask", "shield_hdv_cut_in", "network_cache",
+                "render_mode", "sumo_backend")
 
 
 def _damaged(path: Path, why: str) -> ValueError:

@@ -7,6 +7,8 @@ import pytest
 import gitsr
 from gitsr.envs import make
 from gitsr.envs.observation import VehicleState
+from gitsr.envs.actions import LAT_KEEP, LAT_LEFT, LAT_RIGHT, LON_MAINTAIN, compose
+from gitsr.envs.sumo import Departure
 from gitsr.envs.tracker import DRIVING
 
 
@@ -33,8 +35,10 @@ def test_the_off_ramp_potential_counts_the_lanes_to_lane_0_near_the_cavs_own_div
 def test_the_merge_potential_is_one_lane_for_a_ramp_cav_still_in_the_acceleration_lane(make_merge_env):
     env = make_merge_env(n_cavs=4, route_horizon=100.0)  # CAVs 0, 1 start on the ramp
     end = env.network.accel_end
-    phi = scene(env, [(0, end - 25.0, 0), (1, end - 25.0, 1), (2, end - 25.0, 1)])
-    assert phi.tolist() == [pytest.approx(-0.75), 0.0, 0.0, 0.0]  # CAV 1 merged; CAV 2 is a main-road CAV
+    phi = scene(env, [(0, end - 25.0, 0), (1, end - 25.0, 1), (2, end - 25.0, 1), (3, end - 50.0, 0)])
+    # CAV 1 merged; CAV 2 is a main-road CAV in the main road; CAV 3 is one that changed onto the acceleration
+    # lane: it has the lane back to cross before that lane ends, as a ramp CAV has
+    assert phi.tolist() == [pytest.approx(-0.75), 0.0, 0.0, pytest.approx(-0.5)]
 
 
 @pytest.mark.parametrize("env_id", [gitsr.ENV_ID, gitsr.MERGE_ENV_ID])
@@ -121,3 +125,56 @@ def test_the_route_observation_is_in_its_space_through_an_episode(env_id):
         assert np.any(np.stack(seen) > 0)  # it carries something
     finally:
         env.close()
+
+
+def masked_changes(env, rows):
+    """The lane changes route_mask takes away on a hand-built scene (rows as :func:`scene`): per CAV the lateral
+    parts (left, right) whose every action it masks."""
+    scene(env, rows)
+    mask = np.ones((env.n_cavs, 9), np.int8)
+    env._mask_route(mask)
+    blocked = ~mask.reshape(env.n_cavs, 3, 3).any(axis=2)  # (n_cavs, lat): all three lon parts masked
+    assert not blocked[:, LAT_KEEP].any()
+    return [[name for name, lat in (("left", LAT_LEFT), ("right", LAT_RIGHT)) if blocked[i, lat]]
+            for i in range(env.n_cavs)]
+
+
+def test_the_route_mask_takes_changes_away_from_the_goal_lane_near_where_it_is_needed(make_env, make_merge_env):
+    env = make_env(cav_exits=[1, 1, 2, 1], route_horizon=200.0, action_mask=True, route_mask=True)
+    # CAV 0: lane 1, 100 m before exit 1: left adds a lane, right takes one away; CAV 1: lane 0, 50 m before it;
+    # CAV 2: 270 m before exit 2, beyond the horizon; CAV 3: past its diverge (no change mends or harms it)
+    assert masked_changes(env, [(0, 150.0, 1), (1, 200.0, 0), (2, 100.0, 1), (3, 260.0, 1)]) == [
+        ["left"], ["left"], [], []]
+    merge = make_merge_env(n_cavs=4, route_horizon=200.0, action_mask=True, route_mask=True)  # CAVs 0, 1 ramp
+    end = merge.network.accel_end
+    # a ramp CAV in the acceleration lane may merge; a ramp CAV merged and a main-road CAV beside the
+    # acceleration lane may not change onto it; a main-road CAV already on it may leave it (no row lies right of
+    # row 0: the action mask's own rule 1 takes that change away)
+    assert masked_changes(merge, [(0, end - 40.0, 0), (1, end - 40.0, 1), (2, end - 60.0, 1), (3, end - 60.0, 0)]) == [
+        [], ["right"], ["right"], []]
+
+
+def test_the_route_mask_needs_the_action_mask():
+    with pytest.raises(ValueError, match="route_mask=True .* needs action_mask=True"):
+        make(gitsr.MERGE_ENV_ID, route_mask=True)
+    with pytest.raises(ValueError, match="route_mask must be true or false"):
+        make(gitsr.MERGE_ENV_ID, action_mask=True, route_mask="yes")
+
+
+@pytest.mark.parametrize("route_mask", [True, False])
+def test_with_the_route_mask_and_the_shield_no_main_road_cav_drives_onto_the_acceleration_lane(make_merge_env,
+                                                                                          route_mask):
+    # main-road CAVs that steer right at every step: SUMO's own lane index says where they are after each step
+    env = make_merge_env(n_hdvs=0, action_mask=True, route_mask=route_mask, cav_safety="shield")
+    env.reset(options={"departures": [Departure("cav", 2, lane=1, x=160.0, speed=10.0),
+                                      Departure("cav", 3, lane=2, x=160.0, speed=10.0)]})
+    assert env.n_ramp_cavs == 2  # CAVs 2 and 3 are main-road CAVs
+    right = compose(LAT_RIGHT, LON_MAINTAIN)
+    lanes = []
+    for _ in range(12):
+        _, _, terminated, truncated, _ = env.step(np.full(4, right))
+        lanes += [env.sumo.vehicle.getLaneID(v) for v in ("cav2", "cav3") if v in env.sumo.vehicle.getIDList()]
+        if terminated or truncated:
+            break
+    assert {"main1_1", "main1_2"} & set(lanes)  # they drove the edge of the acceleration lane
+    assert ("main1_0" in lanes) is not route_mask  # SUMO's lane 0 of that edge is the acceleration lane

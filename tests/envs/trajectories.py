@@ -20,7 +20,7 @@ import numpy as np
 
 DATA = Path(__file__).with_name("data") / "trajectories.json"
 
-# (task, env arguments, policy, seeds): 49 off-ramp episodes, 25 merge ones
+# (task, env arguments, policy, seeds): 52 off-ramp episodes, 28 merge ones
 CASES: list[tuple[str, dict, str, range]] = [
     ("gitsr/HighwayOffRamp-v0", {}, "random", range(0, 15)),
     ("gitsr/HighwayOffRamp-v0", {"action_mask": True}, "masked", range(100, 106)),
@@ -31,12 +31,16 @@ CASES: list[tuple[str, dict, str, range]] = [
     ("gitsr/HighwayOffRamp-v0", {"w_success": 2.0, "n_cavs": 6, "n_hdvs": 4, "exits": [150.0, 250.0, 370.0]},
      "random", range(500, 505)),
     ("gitsr/HighwayOffRamp-v0", {}, "keep", range(600, 605)),
+    ("gitsr/HighwayOffRamp-v0", {"cav_safety": "shield", "action_mask": True, "route_mask": True}, "masked",
+     range(700, 703)),
     ("gitsr/HighwayMerge-v0", {}, "random", range(0, 8)),
     ("gitsr/HighwayMerge-v0", {"action_mask": True}, "masked", range(100, 104)),
     ("gitsr/HighwayMerge-v0", {"cav_safety": "shield", "action_mask": True}, "masked", range(200, 204)),
     ("gitsr/HighwayMerge-v0", {"cav_safety": "sumo"}, "random", range(300, 303)),
     ("gitsr/HighwayMerge-v0", {"cav_control": "sumo"}, "keep", range(400, 403)),
     ("gitsr/HighwayMerge-v0", {"n_cavs": 3, "n_ramp_cavs": 2, "w_merge": 7.0}, "random", range(500, 503)),
+    ("gitsr/HighwayMerge-v0", {"cav_safety": "shield", "action_mask": True, "route_mask": True}, "masked",
+     range(700, 703)),
 ]
 
 

@@ -56,6 +56,20 @@ def test_the_evaluation_env_of_every_form_of_override():
                                                                                                "w_speed": 1.0})
 
 
+def test_the_references_env_is_the_trials_without_what_only_a_learned_policy_reads():
+    def env(overrides):
+        cfg = ExperimentConfig(name="x", recipes=["driver"], overrides=overrides, eval_env_kwargs={"w_success": 0.0})
+        return grid.evaluation_env(cfg), grid.evaluation_env(cfg, reference=True)
+
+    trials, references = env({"data.env_kwargs.route_mask": True, "data.env_kwargs.shield_hdv_cut_in": "ahead",
+                              "data.env_kwargs.n_hdvs": 6})
+    assert trials == (None, {"route_mask": True, "shield_hdv_cut_in": "ahead", "n_hdvs": 6, "w_success": 0.0})
+    # the route mask is the learned policy's input; rule 2c is the shield's, which these overrides leave off
+    assert references == (None, {"n_hdvs": 6, "w_success": 0.0})
+    _, references = env({"data.env_kwargs": {"cav_safety": "shield", "shield_hdv_cut_in": "ahead", "action_mask": True}})
+    assert references == (None, {"cav_safety": "shield", "shield_hdv_cut_in": "ahead", "w_success": 0.0})
+
+
 def test_trials_and_references_are_evaluated_on_one_env(tmp_path, monkeypatch):
     """Both evaluations get the same --env and --env-kwargs; the trial's fit gets null as null."""
     cfg = ExperimentConfig.from_yaml(experiment_file(
@@ -174,6 +188,11 @@ def test_a_name_that_is_not_one_plain_folder_is_refused(name, tmp_path):
     ({"eval_env_kwargs": {"w_sucess": 0.0}}, "trial madqn-seed0: eval_env_kwargs: "
                                              f"{OFFRAMP} (HighwayOffRampEnv) takes no argument 'w_sucess'"),
     ({"overrides": {"data.env_id": "gitsr/Nope-v0"}}, "unknown env id 'gitsr/Nope-v0'"),
+    # a value, and a relation between values: the task's configuration is built, with no SUMO
+    ({"overrides": {"data.env_kwargs.n_hdvs": -1}}, "trial madqn-seed0: data.env_id / data.env_kwargs: n_hdvs"),
+    ({"overrides": {"data.env_kwargs.route_mask": True}},
+     "trial madqn-seed0: data.env_id / data.env_kwargs: route_mask=True masks lane changes"),
+    ({"eval_env_kwargs": {"shield_hdv_cut_in": "ahead"}}, "trial madqn-seed0: eval_env_kwargs: shield_hdv_cut_in="),
 ])
 def test_bad_trial_arguments_are_refused_before_ray_starts(changes, named, tmp_path, capsys):
     import ray
@@ -296,7 +315,8 @@ def test_report_with_a_folder_of_another_task_is_refused(theirs, difference, tmp
 def test_report_with_a_folder_that_differs_only_in_what_the_policy_observes(tmp_path):
     from gitsr.experiments.report import write_report
 
-    folder = fake_experiment(tmp_path, "full", env_kwargs={"action_mask": True, "w_success": 0.0})
+    folder = fake_experiment(tmp_path, "full", env_kwargs={"action_mask": True, "route_mask": True,
+                                                           "shield_hdv_cut_in": "ahead", "w_success": 0.0})
     other = fake_experiment(tmp_path, "ablation", recipe="gitsr", env_kwargs={"w_success": 0.0})  # no masks
     result = write_report(folder, tmp_path / "out", also=[other])
     assert result["methods"] == ["gitsr", "madqn"]
