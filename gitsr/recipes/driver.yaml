@@ -2,11 +2,17 @@
 # gitsr_plus (docs/results.md §4: the GITSR encoders, a dueling double DQN with 3-step returns, prioritized
 # replay, action masking and per-CAV rewards) plus:
 #   - the joint-action shield (cav_safety: shield, gitsr/envs/shield.py): the CAVs' joint action is made safe
-#     before it runs, and the replay stores the actions that ran (data.store_executed, default true);
+#     before it runs; its rule 2c counts only the HDVs ahead (shield_hdv_cut_in: ahead: SUMO makes an edge's
+#     lane changes front to back, so an HDV behind sees the CAV's change first);
+#   - the route mask (route_mask: true): near where a CAV must be in its goal lane, no lane change away from it;
+#   - the replay stores the actions the policy chose (data.store_executed: false): the shield is part of the
+#     env, and a refused change is learned as what it does there (docs/results.md §7.3-7.4);
 #   - potential-based route shaping, w_route 10 with route_gamma = the learner's gamma 0.98 (the optimal
 #     policy is unchanged; docs/results.md §7);
 #   - w_success 100: every task's success term (off-ramp: took its own ramp; merge: reached the road's end);
 #   - 1000 training episodes (a third of the paper's 3000).
+# Until docs/results.md §7.7 it stored the executed actions and had neither the route mask nor rule 2c for HDVs
+# ahead only (§7.2-7.6 ran that recipe, with overrides where named).
 #   gitsr fit --config driver                                        # the off-ramp task
 #   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
 # Score it under a task's own reward, with and without the shield:
@@ -43,7 +49,9 @@ model:
                 num_layers: 2
                 conv: torch_geometric.nn.DenseGCNConv
 data:
-  env_kwargs: {action_mask: true, cav_safety: shield, w_success: 100.0, w_route: 10.0, route_gamma: 0.98}
+  env_kwargs: {action_mask: true, route_mask: true, cav_safety: shield, shield_hdv_cut_in: ahead, w_success: 100.0,
+               w_route: 10.0, route_gamma: 0.98}
+  store_executed: false
   per_cav_reward: true
   n_step: 3
   prioritized: true
