@@ -32,6 +32,8 @@ import numpy as np
 SETTINGS: dict[str, dict[str, Any]] = {
     "default": {},
     "default, no shield": {"cav_safety": "off"},
+    "default, no route mask": {"route_mask": False},
+    "default, no shield, no route mask": {"cav_safety": "off", "route_mask": False},
     "default, rule 2c for HDVs ahead only": {"shield_hdv_cut_in": "ahead"},
     "default, shield without rule 2c": {"shield_hdv_cut_in": "none"},
     "denser (14 HDVs)": {"n_hdvs": 14},
