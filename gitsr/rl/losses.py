@@ -31,13 +31,16 @@ class DQNLoss:
     a truncated episode bootstraps as usual. ``r`` is shared ``(B,)`` or per CAV ``(B, C)``; an n-step batch
     carries each transition's ``gamma^m`` as ``discount``, used in place of ``gamma``. The loss is the Huber
     loss between ``Q(s, a_i)_i`` and ``y_i``, weighted by the batch's importance ``weights`` (prioritized
-    replay) where it has them, averaged over the present CAVs.
+    replay) where it has them, averaged over the present CAVs. ``reward_scale`` multiplies ``r`` (an n-step
+    batch's discounted sum) in the target: a positive scale leaves the optimal policy unchanged and puts the
+    Q-values, and so the TD errors, on that scale, where the Huber loss of ``huber_delta`` is quadratic.
 
     Args:
         gamma: discount of 1-step batches.
         double_dqn: double DQN targets (default ``False``).
         huber_delta: (default ``1.0``).
         action_masking: the max over the allowed actions (``next_obs["action_mask"]``) only (default ``False``).
+        reward_scale: (default ``1.0``, the rewards as they are).
 
     Shapes:
         - **batch:** ``obs``, ``next_obs`` (dicts of ``(B, ...)``), ``action`` ``(B, C)``, ``reward`` ``(B,)`` or
@@ -46,8 +49,9 @@ class DQNLoss:
     """
 
     def __init__(self, gamma: float, double_dqn: bool = False, huber_delta: float = 1.0,
-                 action_masking: bool = False) -> None:
+                 action_masking: bool = False, reward_scale: float = 1.0) -> None:
         self.gamma, self.double_dqn, self.huber_delta, self.action_masking = gamma, double_dqn, huber_delta, action_masking
+        self.reward_scale = reward_scale
 
     def __call__(self, q_network: nn.Module, target_network: nn.Module, batch: dict) -> LossOutput:
         obs, next_obs = batch["obs"], batch["next_obs"]
@@ -58,7 +62,7 @@ class DQNLoss:
             # n-step batches carry each transition's gamma^m; 1-step ones use gamma
             discount = batch["discount"].to(q.dtype).unsqueeze(-1) if "discount" in batch else self.gamma
             # where, not a product: a masked-out value (-inf) of a gone CAV must give 0, not nan
-            reward = batch["reward"].to(q.dtype)
+            reward = batch["reward"].to(q.dtype) * self.reward_scale
             reward = reward.unsqueeze(-1) if reward.dim() == 1 else reward  # shared, or one per CAV (B, C)
             target = reward + discount * torch.where(alive, value, 0.0)
         mask = obs["agent_mask"].to(q.dtype)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any
 
 import lightning as L
@@ -59,18 +60,25 @@ class MADQN(L.LightningModule):
             actions only: those of the observation's ``action_mask`` (an env built with
             ``action_mask=True``; see :mod:`gitsr.envs.masking`). Exploration draws uniformly among
             the allowed actions. Default ``False``.
+        reward_scale: multiplies every reward in the TD target (:class:`~gitsr.rl.losses.DQNLoss`): the optimal
+            policy is unchanged, the Q-values are on that scale (e.g. ``0.1`` with a success term of 1000, whose
+            TD errors would sit far in the Huber loss's linear part). Finite and positive; default ``1.0``.
     """
 
     def __init__(self, q_network: nn.Module, optimizer: OptimizerCallable = torch.optim.Adam, gamma: float = 0.9,
                  double_dqn: bool = False, target_sync_every: int = 500, huber_delta: float = 1.0,
-                 tau: float | None = None, action_masking: bool = False) -> None:
+                 tau: float | None = None, action_masking: bool = False, reward_scale: float = 1.0) -> None:
         super().__init__()
-        for name, value in (("gamma", gamma), ("huber_delta", huber_delta), ("tau", tau)):
+        for name, value in (("gamma", gamma), ("huber_delta", huber_delta), ("tau", tau),
+                            ("reward_scale", reward_scale)):
             if (value is None and name == "tau") or (isinstance(value, (int, float)) and not isinstance(value, bool)):
                 continue
             raise ValueError(f"{name} must be a number, got {value!r}")  # also from a recipe's null
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+        if not (math.isfinite(reward_scale) and reward_scale > 0):
+            raise ValueError(f"reward_scale must be finite and > 0 (a scale that keeps the optimal policy), got "
+                             f"{reward_scale}")
         hard = HardUpdate(target_sync_every)  # checks it, also where tau is given
         self.target_update: HardUpdate | SoftUpdate = SoftUpdate(tau) if tau is not None else hard
         # From a LightningCLI config the hyperparameters are that config (class paths and init args), which
@@ -83,7 +91,8 @@ class MADQN(L.LightningModule):
         if not self._lazy:
             self.target_network.requires_grad_(False)
         self.optimizer_factory = optimizer
-        self.loss_fn = DQNLoss(gamma, double_dqn=double_dqn, huber_delta=huber_delta, action_masking=action_masking)
+        self.loss_fn = DQNLoss(gamma, double_dqn=double_dqn, huber_delta=huber_delta, action_masking=action_masking,
+                               reward_scale=reward_scale)
         self.gamma, self.double_dqn = gamma, double_dqn
         self.target_sync_every, self.huber_delta, self.tau = target_sync_every, huber_delta, tau
         self.action_masking = action_masking

@@ -30,6 +30,24 @@ def test_td_errors_are_the_mean_absolute_error_over_present_cavs():
     torch.testing.assert_close(out.loss, torch.tensor((0.5 + 0.5 + 0.125) / 3))
 
 
+def test_the_reward_scale_multiplies_the_reward_in_the_target():
+    # one CAV, Q = 0 everywhere (so the bootstrapped value is 0 too, not terminated): the target is scale * r
+    obs = {"q": torch.zeros(2, 1, 9), "agent_mask": torch.ones(2, 1)}
+    b = {"obs": obs, "next_obs": obs, "action": torch.tensor([[0], [4]]), "reward": torch.tensor([5.0, -20.0]),
+         "terminated": torch.tensor([False, False])}
+    out = DQNLoss(gamma=0.9, reward_scale=0.1)(TableQ(), TableQ(), b)
+    torch.testing.assert_close(out.td_errors, torch.tensor([0.5, 2.0]))
+    # Huber(delta 1): 0.125 for error 0.5, 1.5 for error 2; unscaled, errors 5 and 20 would give 4.5 and 19.5
+    torch.testing.assert_close(out.loss, torch.tensor((0.125 + 1.5) / 2))
+    torch.testing.assert_close(DQNLoss(gamma=0.9)(TableQ(), TableQ(), b).td_errors, torch.tensor([5.0, 20.0]))
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, float("nan"), float("inf"), None])
+def test_madqn_refuses_a_reward_scale_that_is_no_positive_number(scale):
+    with pytest.raises(ValueError, match="reward_scale must be"):
+        module(reward_scale=scale)
+
+
 def test_madqn_uses_the_loss_part():
     m = module(double_dqn=True)
     b = batch()
