@@ -1,7 +1,7 @@
 # Issue 17: recipes/driver.yaml v2 (docs/results.md §7.7) with w_success: 1000 and the learner's reward_scale: 0.1,
-# on the merge task (the same weights as on the off-ramp task). w_success: 1000 removes the task reward's waiting optimum (R_intention's up to 750), but its
-# seed 0 learned slowly: TD errors of hundreds sit far in the Huber loss's linear part. reward_scale 0.1 puts the
-# Q-values back on v2's scale; the optimal policy is that of w_success: 1000. Training seed 0; VALIDATION episodes.
+# on the merge task, with the same weights as driver2_success1000_scaled_offramp: w_success is every task's term.
+# There it removes the off-ramp reward's waiting optimum (R_intention's up to 750); reward_scale 0.1 keeps the
+# Q-values on v2's scale. Training seed 0, seed for seed with driver2_merge; 100 VALIDATION episodes.
 #   gitsr experiment --config experiments/driver2_success1000_scaled_merge.yaml
 name: driver2_success1000_scaled_merge
 recipes: [driver]
