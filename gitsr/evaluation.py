@@ -116,7 +116,8 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
 
     A reference policy runs on ``env_id`` (default the off-ramp task) with ``env_kwargs``. A
     checkpoint brings the env it was trained on (its datamodule's ``env_id`` and
-    ``env_kwargs``; a different ``env_id`` is refused, ``env_kwargs`` update its arguments);
+    ``env_kwargs``; a different ``env_id`` is refused, ``env_kwargs`` update its arguments; where they turn
+    its shield off, its ``shield_hdv_cut_in``, a rule of that shield, goes with it);
     it is read with ``weights_only=True`` (:func:`gitsr.rl.checkpoint.load_checkpoint`), so
     loading it runs no code from the file.
     """
@@ -134,7 +135,10 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
             raise ValueError(f"{checkpoint} was trained on {trained_on}, not {env_id}; its greedy policy runs on the "
                              "env it was trained on")
         check_env_args(trained_on, {} if env_kwargs is None else env_kwargs)
-        env_kwargs = {**dict(data.get("env_kwargs") or {}), **(env_kwargs or {})}
+        own, given = dict(data.get("env_kwargs") or {}), dict(env_kwargs or {})
+        if given.get("cav_safety", own.get("cav_safety")) != "shield" and "shield_hdv_cut_in" not in given:
+            own.pop("shield_hdv_cut_in", None)  # the policy without its shield: the shield's rule goes too
+        env_kwargs = {**own, **given}
         _check_network_fits(checkpoint, module, trained_on, env_kwargs)
         return ResolvedPolicy(f"checkpoint:{checkpoint}", trained_on, env_kwargs,
                               lambda n_cavs, seed: GreedyPolicy(module))

@@ -48,6 +48,21 @@ def test_evaluate_refuses_env_arguments_whose_widths_the_network_does_not_take(c
     assert "features (14, 12)" in line and "180" in line and "150" in line  # 14 x 12 values, trained on 14 x 10
 
 
+def test_a_checkpoint_evaluated_without_its_shield_drops_the_shields_rule(checkpoint, tmp_path):
+    from gitsr.evaluation import resolve_policy
+
+    data = torch.load(checkpoint, weights_only=True)
+    data["datamodule_hyper_parameters"]["env_kwargs"] = {"cav_safety": "shield", "shield_hdv_cut_in": "ahead"}
+    shielded = tmp_path / "shielded.ckpt"
+    torch.save(data, shielded)
+    assert resolve_policy(checkpoint=str(shielded), env_kwargs={"w_success": 0.0}).env_kwargs == {
+        "cav_safety": "shield", "shield_hdv_cut_in": "ahead", "w_success": 0.0}
+    # without the shield, its rule 2c setting would be refused (it needs the shield): it goes with the shield
+    assert resolve_policy(checkpoint=str(shielded), env_kwargs={"cav_safety": "off"}).env_kwargs == {"cav_safety": "off"}
+    with pytest.raises(ValueError, match="shield_hdv_cut_in='none' is a rule of the shield"):  # given: kept, refused
+        resolve_policy(checkpoint=str(shielded), env_kwargs={"cav_safety": "off", "shield_hdv_cut_in": "none"})
+
+
 def _other_task(checkpoint: Path, path: Path) -> Path:
     data = torch.load(checkpoint, weights_only=True)
     data["datamodule_hyper_parameters"]["env_id"] = "gitsr/HighwayMerge-v0"
