@@ -9,10 +9,13 @@
 #     env, and a refused change is learned as what it does there (docs/results.md §7.3-7.4);
 #   - potential-based route shaping, w_route 10 with route_gamma = the learner's gamma 0.98 (the optimal
 #     policy is unchanged; docs/results.md §7);
-#   - w_success 100: every task's success term (off-ramp: took its own ramp; merge: reached the road's end);
+#   - w_success 1000: every task's success term (off-ramp: took its own ramp; merge: reached the road's end),
+#     large enough that leaving pays more than the off-ramp reward's R_intention pays for waiting before the exit
+#     (up to 15 / (1 - 0.98) = 750), with the learner's reward_scale 0.1, which keeps the Q-values (and the TD
+#     errors, for the Huber loss) on the scale of a success term of 100 and leaves the optimal policy as it is;
 #   - 1000 training episodes (a third of the paper's 3000).
-# Until docs/results.md §7.7 it stored the executed actions and had neither the route mask nor rule 2c for HDVs
-# ahead only (§7.2-7.6 ran that recipe, with overrides where named).
+# docs/results.md §7.7: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
+# 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 (this) the success term.
 #   gitsr fit --config driver                                        # the off-ramp task
 #   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
 # Score it under a task's own reward, with and without the shield:
@@ -26,6 +29,7 @@ model:
   gamma: 0.98
   double_dqn: true
   action_masking: true
+  reward_scale: 0.1
   q_network:
     class_path: gitsr.models.QNetwork
     init_args:
@@ -49,7 +53,7 @@ model:
                 num_layers: 2
                 conv: torch_geometric.nn.DenseGCNConv
 data:
-  env_kwargs: {action_mask: true, route_mask: true, cav_safety: shield, shield_hdv_cut_in: ahead, w_success: 100.0,
+  env_kwargs: {action_mask: true, route_mask: true, cav_safety: shield, shield_hdv_cut_in: ahead, w_success: 1000.0,
                w_route: 10.0, route_gamma: 0.98}
   store_executed: false
   per_cav_reward: true
