@@ -135,10 +135,12 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
             raise ValueError(f"{checkpoint} was trained on {trained_on}, not {env_id}; its greedy policy runs on the "
                              "env it was trained on")
         check_env_args(trained_on, {} if env_kwargs is None else env_kwargs)
-        own, given = dict(data.get("env_kwargs") or {}), dict(env_kwargs or {})
-        if given.get("cav_safety", own.get("cav_safety")) != "shield" and "shield_hdv_cut_in" not in given:
-            own.pop("shield_hdv_cut_in", None)  # the policy without its shield: the shield's rule goes too
-        env_kwargs = {**own, **given}
+        given = dict(env_kwargs or {})
+        env_kwargs = {**dict(data.get("env_kwargs") or {}), **given}
+        if "shield_hdv_cut_in" not in given:  # the policy without its shield: the checkpoint's rule of it goes too
+            from gitsr.envs.config import without_shield_rule
+
+            env_kwargs = without_shield_rule(env_kwargs)
         _check_network_fits(checkpoint, module, trained_on, env_kwargs)
         return ResolvedPolicy(f"checkpoint:{checkpoint}", trained_on, env_kwargs,
                               lambda n_cavs, seed: GreedyPolicy(module))

@@ -28,7 +28,7 @@ from gitsr.envs.arguments import Number, check_numbers
 from gitsr.envs.sumo import BACKENDS
 
 __all__ = ["TaskConfig", "OffRampConfig", "MergeConfig", "OWNED_SUMO_OPTIONS", "CAV_SAFETY_MODES", "POLICY_ONLY",
-           "reference_env_kwargs"]
+           "reference_env_kwargs", "without_shield_rule"]
 
 C = TypeVar("C", bound="TaskConfig")
 
@@ -60,7 +60,13 @@ def reference_env_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
     """The env arguments a reference policy is evaluated with, on the task a learned policy is evaluated on with
     ``kwargs``: those but :data:`POLICY_ONLY`, and ``shield_hdv_cut_in`` (a rule of the shield) where they do not
     turn the shield on. What is left (the traffic, the reward, a safety setting given) is the references' task."""
-    out = {k: v for k, v in kwargs.items() if k not in POLICY_ONLY}
+    return without_shield_rule({k: v for k, v in kwargs.items() if k not in POLICY_ONLY})
+
+
+def without_shield_rule(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``kwargs`` without ``shield_hdv_cut_in`` where they do not turn the shield on: a rule of the shield, which
+    a configuration refuses without it."""
+    out = dict(kwargs)
     if out.get("cav_safety") != "shield":
         out.pop("shield_hdv_cut_in", None)
     return out
