@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from gitsr.envs.config import POLICY_ONLY
+
 #: name -> env arguments over the checkpoint's own, under the task's own reward (no success bonus, no shaping)
 SETTINGS: dict[str, dict[str, Any]] = {
     "default": {},
@@ -48,9 +50,8 @@ STATUS = {0: "never departed", 1: "still driving at truncation", 3: "collided", 
 ABSENT = 5
 #: the checkpoint's env arguments the references do not take: the learned system's own (what it observes, its
 #: safety layer, its training reward) and where files go; what is left (the traffic) is the references' task too
-NOT_FOR_REFERENCES = ("action_mask", "route_observation", "route_mask", "cav_safety", "shield_hdv_cut_in",
-                      "w_success", "w_route", "route_gamma", "route_horizon", "network_cache", "render_mode",
-                      "sumo_backend")
+NOT_FOR_REFERENCES = (*POLICY_ONLY, "cav_safety", "shield_hdv_cut_in", "w_success", "w_route", "route_gamma",
+                      "route_horizon", "network_cache", "render_mode", "sumo_backend")
 
 
 def slug(text: str) -> str:

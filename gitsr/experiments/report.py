@@ -11,6 +11,7 @@ import numpy as np
 import yaml
 
 from gitsr.envs.actions import KEEP
+from gitsr.envs.config import POLICY_ONLY
 from gitsr.evaluation import METRICS
 
 __all__ = ["write_report", "load_trials", "moving_average", "ABLATION_PAIRS"]
@@ -28,8 +29,7 @@ COMPARED = ("success_rate", "collisions", "mean_speed", "return")
 # go or how SUMO is reached, not the task it is scored on: an ablation without action masks (action_mask) is
 # evaluated on the same task as its full recipe, a recipe that observes the route (route_observation) or masks by
 # it (route_mask) on the same task as one that does not, and so is one whose shield judges rule 2c otherwise
-NOT_THE_TASK = ("action_mask", "route_observation", "route_mask", "shield_hdv_cut_in", "network_cache",
-                "render_mode", "sumo_backend")
+NOT_THE_TASK = (*POLICY_ONLY, "shield_hdv_cut_in", "network_cache", "render_mode", "sumo_backend")
 
 
 def _damaged(path: Path, why: str) -> ValueError:
