@@ -1,13 +1,15 @@
 # Issue 17: recipes/driver.yaml v3 (docs/results.md §7.7: v2 with w_success 1000 and reward_scale 0.1) on the
 # merge task, 5 training seeds of 1000 episodes, evaluated (last.ckpt) on 100 VALIDATION episodes (seeds
 # 5000-5099) under the task's own reward; held-out curves: 20 validation episodes (seeds 5000-5019) every 100
-# training episodes (validation.jsonl). Seeds 0 and 1 of v3 ran as experiments/driver2_success1000_scaled_merge.yaml
-# (v2 with the same two overrides). The test range (7000-7099) is evaluated once, afterwards, from the trials'
-# checkpoints (scripts/evaluate_settings.py).
+# training episodes (validation.jsonl). Training seeds 0 and 1 of v3 ran as
+# experiments/driver2_success1000_scaled_merge.yaml (v2 with the two overrides that v3 made its defaults: the same
+# resolved configuration, `gitsr fit --print_config` identical), so this experiment trains seeds 2-4 and the report
+# takes the five together (scripts/evaluate_settings.py with both folders). The test range (7000-7099) is
+# evaluated once, afterwards, from the trials' checkpoints.
 #   gitsr experiment --config experiments/driver3_merge.yaml
 name: driver3_merge
 recipes: [driver]
-seeds: [0, 1, 2, 3, 4]
+seeds: [2, 3, 4]
 overrides: {data.env_id: gitsr/HighwayMerge-v0}
 eval_episodes: 100
 eval_seed: 5000
