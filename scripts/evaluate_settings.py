@@ -8,6 +8,9 @@ on the seeds given (the test range).
     python scripts/evaluate_settings.py runs/experiments/driver_offramp --seed 7000 --episodes 100 \
         --output docs/results/driver_offramp/test
 
+Several experiment folders are one population where their trials share the env and have distinct names (the
+same recipe, seeds trained in two experiments).
+
 Each evaluation is one JSON in ``--output`` (kept: a rerun skips what exists), run in its own process (libsumo:
 one simulation per process), ``--jobs`` at a time. ``summary.md`` there holds the tables: per setting, the
 mean over trials of each trial's mean over episodes, the spread over trials, and the references on the same
@@ -143,16 +146,44 @@ def reusable(job: dict[str, Any]) -> bool:
     return True
 
 
-def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, settings: dict[str, dict],
+def configuration(checkpoint: Path) -> dict[str, Any]:
+    """A trained checkpoint's learner and data arguments (``model.*``, ``data.*``) but its seed."""
+    from gitsr.rl.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(checkpoint)
+    out = {f"model.{k}": v for k, v in ckpt.get("hyper_parameters", {}).items()}
+    out.update({f"data.{k}": v for k, v in ckpt.get("datamodule_hyper_parameters", {}).items() if k != "seed"})
+    return out
+
+
+def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: Path, settings: dict[str, dict],
              checkpoint: str = "last", references: tuple[str, ...] = REFERENCES) -> list[dict]:
+    """The evaluations of every trial of ``experiments`` (one folder, or several whose trials are one population:
+    the same env, distinct trial names) under each setting, and of the references where the traffic changes."""
+    folders = [experiments] if isinstance(experiments, Path) else list(experiments)
     name = f"{checkpoint}.ckpt"
-    trials = sorted(p for p in (experiment / "trials").iterdir() if (p / "checkpoints" / name).exists())
-    if not trials:
-        raise SystemExit(f"{experiment}: no trial with checkpoints/{name}")
+    trials = []
+    for folder in folders:
+        found = sorted(p for p in (folder / "trials").iterdir() if (p / "checkpoints" / name).exists())
+        if not found:
+            raise SystemExit(f"{folder}: no trial with checkpoints/{name}")
+        trials += found
+    names = [t.name for t in trials]
+    if len(set(names)) != len(names):
+        raise SystemExit(f"trial names repeat across {[str(f) for f in folders]} ({sorted(names)}): their results "
+                         "would overwrite each other; evaluate them to separate --output folders")
     from gitsr.evaluation import resolve_policy
 
     trained = resolve_policy(checkpoint=str(trials[0] / "checkpoints" / name))  # the references' task
     env_id = trained.env_id
+    if len(folders) > 1:  # one population: the same learner and data configuration but the seed
+        first = configuration(trials[0] / "checkpoints" / name)
+        for t in trials[1:]:
+            other = configuration(t / "checkpoints" / name)
+            differ = sorted(k for k in first.keys() | other.keys() if first.get(k) != other.get(k))
+            if differ:
+                raise SystemExit(f"{t} and {trials[0]} were trained otherwise ({', '.join(differ)} differ): trials "
+                                 "of several experiments are tabulated together only where they ran one configuration")
     traffic = {k: v for k, v in trained.env_kwargs.items() if k not in NOT_FOR_REFERENCES}
     names = [slug(setting) for setting in settings]
     if len(set(names)) != len(names):
@@ -244,7 +275,9 @@ def summarise(jobs: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("experiment", type=Path, help="an experiment's results folder, runs/experiments/<name>")
+    parser.add_argument("experiment", type=Path, nargs="+",
+                        help="an experiment's results folder, runs/experiments/<name>; or several, whose trials "
+                             "(distinct names, the same env) are tabulated as one population")
     parser.add_argument("--seed", type=int, required=True, help="the first evaluation seed")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--output", type=Path, required=True)
@@ -269,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
             print("done", done, flush=True)
     summary = summarise(jobs)
     (args.output / "summary.md").write_text(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, "
-                                            f"{args.experiment}\n\n" + summary)
+                                            f"{', '.join(map(str, args.experiment))}\n\n" + summary)
     print(summary)
     return 0
 

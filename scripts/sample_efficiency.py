@@ -67,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threshold", type=float, default=0.95)
     parser.add_argument("--window", type=int, default=50)
     parser.add_argument("--output", type=Path, default=None, help="a figure of the curves (.png)")
+    parser.add_argument("--pool", action="store_true",
+                        help="a recipe of the same name in several folders is one population (distinct seeds), "
+                             "not one row per folder")
     args = parser.parse_args(argv)
     if args.window < 1:
         raise SystemExit("--window must be at least 1")
@@ -75,7 +78,12 @@ def main(argv: list[str] | None = None) -> int:
     methods: dict[str, list[dict]] = {}
     for folder in args.experiment:
         for method, seeds in load_trials(folder).items():
-            methods.setdefault(method if method not in methods else f"{method} ({folder.name})", []).extend(seeds)
+            if args.pool:
+                repeated = {s["seed"] for s in methods.get(method, [])} & {s["seed"] for s in seeds}
+                if repeated:
+                    raise SystemExit(f"--pool: {method} seeds {sorted(repeated)} are in two folders")
+            methods.setdefault(method if args.pool or method not in methods else f"{method} ({folder.name})",
+                               []).extend(seeds)
     if not methods:
         raise SystemExit(f"{args.experiment}: no finished trial")
     print(f"| recipe | seeds | episodes to a moving average ({args.window}) of training success >= {args.threshold} "

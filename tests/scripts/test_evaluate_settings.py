@@ -137,6 +137,22 @@ def test_the_held_out_table_reads_each_trials_validations(efficiency, tmp_path, 
     assert (tmp_path / "f.png").stat().st_size > 5000
 
 
+def test_pooled_folders_are_one_recipe_and_a_seed_in_two_is_refused(efficiency, tmp_path, capsys):
+    held_out_trial(tmp_path / "pilot", 0, [0.5, 0.96, 0.9])
+    held_out_trial(tmp_path / "rest", 1, [0.2, 0.6, 0.8])
+    folders = [str(tmp_path / "pilot"), str(tmp_path / "rest")]
+    assert efficiency.main([*folders, "--window", "50"]) == 0
+    apart = capsys.readouterr().out
+    assert "| driver | 1 |" in apart and "| driver (rest) | 1 |" in apart  # one row per folder
+    assert efficiency.main([*folders, "--window", "50", "--pool"]) == 0
+    pooled = capsys.readouterr().out
+    assert "| driver | 2 | 1 of 2 seeds reached it | 0: 200, 1: not reached | 0.850 (min 0.800) |" in pooled
+    assert "(rest)" not in pooled
+    held_out_trial(tmp_path / "again", 1, [0.2, 0.6, 0.8])
+    with pytest.raises(SystemExit, match=r"--pool: driver seeds \[1\] are in two folders"):
+        efficiency.main([folders[1], str(tmp_path / "again"), "--pool"])
+
+
 def test_one_evaluation_on_sumo_keeps_each_cavs_books(script, tmp_path):
     job = {"policy": "random", "env_id": "gitsr/HighwayMerge-v0", "seed": 5000, "episodes": 2, "setting": "default",
            "env_kwargs": {"n_hdvs": 2, "max_episode_steps": 30, "action_mask": True, "cav_safety": "shield"},
@@ -173,3 +189,32 @@ def test_the_references_run_where_the_traffic_changes_not_where_only_the_learned
     assert len(trials) == 8 and ("no 2c", "driver-seed1") in trials
     fewer = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", settings, references=("sumo",))
     assert sorted(j["setting"] for j in fewer if "policy" in j) == ["default", "denser"]
+
+
+def test_trials_of_several_experiments_are_one_population_only_if_they_ran_one_configuration(script, tmp_path,
+                                                                                             monkeypatch):
+    import torch
+
+    import gitsr.evaluation
+
+    def trial(experiment, seed, **data):
+        folder = tmp_path / experiment / "trials" / f"driver-seed{seed}" / "checkpoints"
+        folder.mkdir(parents=True)
+        torch.save({"state_dict": {}, "hyper_parameters": {"_class_path": "gitsr.rl.MADQN", "gamma": 0.98},
+                    "datamodule_hyper_parameters": {"env_id": "gitsr/HighwayMerge-v0", "seed": seed, **data}},
+                   folder / "last.ckpt")
+
+    monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
+        "checkpoint", "gitsr/HighwayMerge-v0", {}, None))
+    trial("pilot", 0), trial("pilot", 1), trial("rest", 2), trial("rest", 3)
+    settings = {"default": {}}
+    jobs = script.jobs_for([tmp_path / "pilot", tmp_path / "rest"], 7000, 10, tmp_path / "out", settings,
+                           references=())
+    assert sorted(j["trial"] for j in jobs) == [f"driver-seed{k}" for k in range(4)]
+    assert {Path(j["checkpoint"]).parents[3].name for j in jobs} == {"pilot", "rest"}
+    trial("other", 4, batch_size=64)  # another data configuration
+    with pytest.raises(SystemExit, match=r"trained otherwise \(data.batch_size differ\)"):
+        script.jobs_for([tmp_path / "pilot", tmp_path / "other"], 7000, 10, tmp_path / "out", settings)
+    trial("again", 1)  # driver-seed1 twice: one result file would overwrite the other
+    with pytest.raises(SystemExit, match="trial names repeat"):
+        script.jobs_for([tmp_path / "pilot", tmp_path / "again"], 7000, 10, tmp_path / "out", settings)
