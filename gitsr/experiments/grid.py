@@ -70,6 +70,13 @@ class ExperimentConfig:
     Args:
         name: the experiment folder under ``root``.
         recipes: names of shipped recipes (``gitsr``) or paths to recipe files.
+        base: a recipe every trial starts from, of which each of ``recipes`` replaces only the ``take`` keys
+            (default ``None``: each trial runs its recipe as it is). With ``base: driver`` and ``take:
+            [model.q_network.init_args.branches]``, the trials differ from ``driver`` only in the representation
+            (the branches) of each recipe; the composed file is each trial's ``recipe.yaml``.
+        take: dotted keys of the recipes' YAML (``model.q_network.init_args.branches``), each replacing the
+            base's value as a whole (no merge of mappings: a ``class_path`` never keeps another class's
+            ``init_args``); every recipe and the base must hold each key. Only with ``base``.
         seeds: a trial per recipe and seed (``seed_everything`` and ``data.seed``).
         overrides: LightningCLI arguments for every trial, e.g. ``{"trainer.max_epochs": 300}``.
         eval_episodes: greedy evaluation episodes per trained policy and per reference policy.
@@ -106,6 +113,8 @@ class ExperimentConfig:
     name: str
     recipes: list[str]
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    base: str | None = None
+    take: list[str] = field(default_factory=list)
     overrides: dict[str, Any] = field(default_factory=dict)
     eval_episodes: int = 20
     eval_seed: int = 0
@@ -135,6 +144,15 @@ class ExperimentConfig:
             raise ValueError(f"{path}: unknown reference policies {bad}; known: {policies}")
         for recipe in cfg.recipes:
             cfg.recipe_path(recipe)  # fails early, naming the recipe
+        if (cfg.base is None) != (not cfg.take):
+            raise ValueError(f"{path}: base and take go together (the keys each recipe gives the base), got base "
+                             f"{cfg.base!r} and take {cfg.take!r}")
+        if cfg.base is not None:
+            for recipe in cfg.recipes:
+                try:
+                    cfg.recipe_text(recipe)  # every key in the base and each recipe
+                except ValueError as exc:
+                    raise ValueError(f"{path}: {exc}") from None
         names: dict[str, str] = {}
         for recipe in cfg.recipes:
             name = Path(recipe).stem
@@ -161,6 +179,26 @@ class ExperimentConfig:
         if not path.is_file():
             raise ValueError(f"no recipe {recipe!r} (neither a file nor one of the shipped {recipes.names()})")
         return path.resolve()
+
+    def recipe_text(self, recipe: str) -> str:
+        """What a trial of ``recipe`` runs: the recipe file's text, or, with ``base``, the base recipe with each
+        ``take`` key's value from ``recipe``."""
+        path = self.recipe_path(recipe)
+        if self.base is None:
+            return path.read_text()
+        base_path = self.recipe_path(self.base)
+        composed = _yaml_mapping(base_path)
+        given = _yaml_mapping(path)
+        for key in self.take:
+            value = _dotted(given, key, f"recipe {recipe!r} ({path})")
+            *parents, last = key.split(".")
+            _dotted(composed, key, f"base {self.base!r} ({base_path})")  # replaced, never added
+            node = composed
+            for part in parents:
+                node = node[part]
+            node[last] = value
+        header = (f"# composed by experiment {self.name}: {base_path} with {', '.join(self.take)} from {path}\n")
+        return header + yaml.safe_dump(composed, sort_keys=False)
 
     @property
     def folder(self) -> Path:
@@ -223,6 +261,24 @@ def is_gpu_share(value: Any) -> bool:
             and (value <= 1 or float(value).is_integer()))
 
 
+def _yaml_mapping(path: Path) -> dict:
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a recipe must be a YAML mapping, got {type(data).__name__}")
+    return data
+
+
+def _dotted(data: dict, key: str, where: str) -> Any:
+    """``data``'s value at a dotted ``key`` (``model.q_network.init_args.branches``), or a ValueError naming it."""
+    node: Any = data
+    for depth, part in enumerate(key.split(".")):
+        if not isinstance(node, dict) or part not in node:
+            have = sorted(node) if isinstance(node, dict) else type(node).__name__
+            raise ValueError(f"{where} has no {key} (no {'.'.join(key.split('.')[:depth + 1])}; there: {have})")
+        node = node[part]
+    return node
+
+
 def _check_types(path, data: dict) -> None:
     """One line naming the file and key of a value of the wrong type."""
     def is_int(v):
@@ -232,6 +288,9 @@ def _check_types(path, data: dict) -> None:
         "name": (is_folder_name, "one plain folder name (no '/', not '.' or '..')"),
         "recipes": (lambda v: isinstance(v, list) and all(isinstance(r, str) for r in v), "a list of recipe names"),
         "seeds": (lambda v: isinstance(v, list) and all(is_int(x) for x in v), "a list of integers"),
+        "base": (lambda v: v is None or (isinstance(v, str) and v), "null or a recipe name"),
+        "take": (lambda v: isinstance(v, list) and all(isinstance(k, str) and k and "" not in k.split(".")
+                                                       for k in v), "a list of dotted keys (model.q_network)"),
         "overrides": (lambda v: isinstance(v, dict), "a mapping of LightningCLI arguments"),
         "eval_episodes": (lambda v: is_int(v) and v >= 1, "an integer >= 1"),
         "eval_seed": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
@@ -268,10 +327,12 @@ class Trial:
 def trial_fingerprint(cfg: ExperimentConfig, trial: Trial) -> dict:
     """What decides a trial's result: a finished trial is reused only if this is unchanged."""
     recipe = cfg.recipe_path(trial.recipe)
-    fingerprint = {"recipe": str(recipe), "recipe_sha256": hashlib.sha256(recipe.read_bytes()).hexdigest(),
+    text = recipe.read_bytes() if cfg.base is None else cfg.recipe_text(trial.recipe).encode()
+    fingerprint = {"recipe": str(recipe), "recipe_sha256": hashlib.sha256(text).hexdigest(),
                    "seed": trial.seed, "overrides": {str(k): v for k, v in cfg.overrides.items()},
                    "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
                    # only when set: the fingerprints of trials run before the key existed stay valid
+                   **({"base": str(cfg.recipe_path(cfg.base)), "take": cfg.take} if cfg.base is not None else {}),
                    **({"eval_env_kwargs": cfg.eval_env_kwargs} if cfg.eval_env_kwargs else {}),
                    **({"validation": cfg.validation} if cfg.validation is not None else {}),
                    **({"eval_checkpoint": cfg.eval_checkpoint} if cfg.eval_checkpoint != "last" else {})}
@@ -731,10 +792,9 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
     each recipe's learner built once (:func:`gitsr.rl.learner.check_learner_config`: what only its constructor
     refuses, such as a null gamma).
 
-    No env or trainer is made, SUMO is not started and no folder is written; the learner is built in memory,
-    about 0.3 s a recipe.
+    No env or trainer is made, SUMO is not started and no folder is written (but a temporary one of the composed
+    recipes, with ``base``, removed after); the learner is built in memory, about 0.3 s a recipe.
     """
-    from gitsr.cli import resolve_recipe_args
     from gitsr.envs import ENV_ID, check_env_args, task_class  # check_env_args: as gitsr fit and gitsr evaluate
 
     def config_check(env_id: str, kwargs: dict[str, Any]) -> None:
@@ -752,35 +812,21 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
         except ValueError as exc:
             raise ValueError(f"{what}: eval_env_kwargs: {_one_line(exc)}") from None
 
-    from gitsr.rl.learner import check_learner_config
 
     parser = fit_parser() if trials else None  # a few seconds: only when some trial is to run
     learners_checked: set[str] = set()
-    for trial in trials:
-        assert parser is not None
-        folder = _trial_folder(cfg, trial)
-        base = resolve_recipe_args(_fit_args(cfg, trial, folder, json.dumps(_trial_config(folder, trial))))
-        try:
-            config = parser.parse_args([*base, *_override_args(cfg.overrides)])
-        except Exception as exc:  # jsonargparse.ArgumentError, or a recipe that is no YAML mapping
-            try:
-                parser.parse_args(base)
-            except Exception as recipe_exc:
-                raise ValueError(f"trial {trial.name}: recipe {trial.recipe}: {_one_line(recipe_exc)}") from None
-            for key, value in cfg.overrides.items():  # the override that fails alone
-                try:
-                    parser.parse_args([*base, *_override_args({key: value})])
-                except Exception as key_exc:
-                    raise ValueError(f"trial {trial.name}: override {key}={value!r}: {_one_line(key_exc)}") from None
-            raise ValueError(f"trial {trial.name}: overrides: {_one_line(exc)}") from None
-        data = config.data.init_args  # the datamodule's arguments (data: class_path, init_args)
-        env_check(data.env_id, dict(data.env_kwargs or {}), f"trial {trial.name}")
-        if trial.recipe not in learners_checked:  # its constructor's checks (a null, a range), once per recipe
-            try:
-                check_learner_config(config.model)
-            except ValueError as exc:
-                raise ValueError(f"trial {trial.name}: model: {exc}") from None
-            learners_checked.add(trial.recipe)
+    composed = Path(tempfile.mkdtemp(prefix="gitsr-composed-")) if cfg.base is not None else None
+    try:
+        for trial in trials:
+            assert parser is not None
+            recipe = None
+            if composed is not None:  # the trial's composed recipe, as it will run
+                recipe = composed / f"{trial.name}.yaml"
+                recipe.write_text(cfg.recipe_text(trial.recipe))
+            _check_trial(cfg, trial, parser, recipe, learners_checked, env_check)
+    finally:
+        if composed is not None:
+            shutil.rmtree(composed, ignore_errors=True)
     if references and cfg.references:
         env_id, kwargs = evaluation_env(cfg, reference=True)
         try:
@@ -788,6 +834,38 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
         except ValueError as exc:
             raise ValueError(f"references {cfg.references}: their env (the overrides' and eval_env_kwargs', less "
                              f"what only a learned policy reads) {kwargs}: {_one_line(exc)}") from None
+
+
+def _check_trial(cfg: ExperimentConfig, trial: Trial, parser, recipe: Path | None, learners_checked: set[str],
+                 env_check: Callable[[str, dict[str, Any], str], None]) -> None:
+    """:func:`check_trials` of one trial (``recipe``: its composed recipe file, else its own)."""
+    from gitsr.cli import resolve_recipe_args
+    from gitsr.rl.learner import check_learner_config
+
+    folder = _trial_folder(cfg, trial)
+    base = resolve_recipe_args(_fit_args(cfg, trial, folder, json.dumps(_trial_config(folder, trial)),
+                                         recipe=recipe))
+    try:
+        config = parser.parse_args([*base, *_override_args(cfg.overrides)])
+    except Exception as exc:  # jsonargparse.ArgumentError, or a recipe that is no YAML mapping
+        try:
+            parser.parse_args(base)
+        except Exception as recipe_exc:
+            raise ValueError(f"trial {trial.name}: recipe {trial.recipe}: {_one_line(recipe_exc)}") from None
+        for key, value in cfg.overrides.items():  # the override that fails alone
+            try:
+                parser.parse_args([*base, *_override_args({key: value})])
+            except Exception as key_exc:
+                raise ValueError(f"trial {trial.name}: override {key}={value!r}: {_one_line(key_exc)}") from None
+        raise ValueError(f"trial {trial.name}: overrides: {_one_line(exc)}") from None
+    data = config.data.init_args  # the datamodule's arguments (data: class_path, init_args)
+    env_check(data.env_id, dict(data.env_kwargs or {}), f"trial {trial.name}")
+    if trial.recipe not in learners_checked:  # its constructor's checks (a null, a range), once per recipe
+        try:
+            check_learner_config(config.model)
+        except ValueError as exc:
+            raise ValueError(f"trial {trial.name}: model: {exc}") from None
+        learners_checked.add(trial.recipe)
 
 
 def start_local_ray() -> None:
@@ -983,7 +1061,7 @@ def _run_tasks(cfg: ExperimentConfig, todo: list[Trial], refs: list[str]) -> dic
                "retry_exceptions": True}
     trial_task = ray.remote(run_trial).options(**options)
     ref_task = ray.remote(run_reference).options(**{**options, "num_gpus": 0})  # references never use a GPU
-    pending = {trial_task.remote(cfg, t, spec, cfg.recipe_path(t.recipe).read_text(), trial_fingerprint(cfg, t)):
+    pending = {trial_task.remote(cfg, t, spec, cfg.recipe_text(t.recipe), trial_fingerprint(cfg, t)):
                t.name for t in todo}
     pending.update({ref_task.remote(cfg, p, spec): f"reference/{p}" for p in refs})
     status: dict[str, dict] = {}

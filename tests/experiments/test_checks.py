@@ -320,3 +320,62 @@ def test_report_with_a_folder_that_differs_only_in_what_the_policy_observes(tmp_
     other = fake_experiment(tmp_path, "ablation", recipe="gitsr", env_kwargs={"w_success": 0.0})  # no masks
     result = write_report(folder, tmp_path / "out", also=[other])
     assert result["methods"] == ["gitsr", "madqn"]
+
+
+# --- 9. recipes composed on a base -----------------------------------------------------------------------
+
+BRANCHES = "model.q_network.init_args.branches"
+
+
+def test_a_composed_recipe_is_the_base_with_only_the_taken_keys_of_the_recipe(tmp_path):
+    from gitsr import recipes
+
+    cfg = ExperimentConfig.from_yaml(experiment_file(tmp_path, base="driver", take=[BRANCHES],
+                                                     recipes=["madqn", "gitsr_scenecentric"]))
+    driver = yaml.safe_load(Path(recipes.resolve("driver")).read_text())
+    for name in ("madqn", "gitsr_scenecentric"):
+        composed = yaml.safe_load(cfg.recipe_text(name))
+        own = yaml.safe_load(Path(recipes.resolve(name)).read_text())
+        assert composed["model"]["q_network"]["init_args"]["branches"] == own["model"]["q_network"]["init_args"][
+            "branches"] != driver["model"]["q_network"]["init_args"]["branches"]
+        # everything else is the base's: the dueling head (the recipe's head_hidden is not taken), the learner
+        # and the data, the training length
+        composed["model"]["q_network"]["init_args"]["branches"] = driver["model"]["q_network"]["init_args"]["branches"]
+        assert composed == driver
+    assert cfg.recipe_text("madqn").startswith("# composed by experiment x: ")
+    plain = ExperimentConfig.from_yaml(experiment_file(tmp_path))
+    assert plain.recipe_text("madqn") == Path(recipes.resolve("madqn")).read_text()  # no base: the file as it is
+
+
+def test_a_composed_trial_is_checked_as_it_will_run_and_its_fingerprint_names_the_base(tmp_path):
+    cfg = ExperimentConfig.from_yaml(experiment_file(tmp_path, base="driver", take=[BRANCHES],
+                                                     recipes=["madqn_transformer"]))
+    grid.check_trials(cfg, [Trial("madqn_transformer", 0)])  # gitsr fit's parser, the learner built once
+    composed = grid.trial_fingerprint(cfg, Trial("madqn_transformer", 0))
+    plain = grid.trial_fingerprint(ExperimentConfig.from_yaml(experiment_file(
+        tmp_path, recipes=["madqn_transformer"])), Trial("madqn_transformer", 0))
+    assert composed["base"].endswith("driver.yaml") and composed["take"] == [BRANCHES]
+    assert composed["recipe_sha256"] != plain["recipe_sha256"] and "base" not in plain
+    # a base whose composed recipe gitsr fit refuses is refused here, naming the trial
+    bad = tmp_path / "bad_base.yaml"
+    bad.write_text(Path(grid.RECIPES_DIR / "driver.yaml").read_text().replace("gamma: 0.98", "gamma: fast"))
+    cfg = ExperimentConfig.from_yaml(experiment_file(tmp_path, base=str(bad), take=[BRANCHES],
+                                                     recipes=["madqn_transformer"]))
+    with pytest.raises(ValueError, match="trial madqn_transformer-seed0: recipe madqn_transformer: .*gamma"):
+        grid.check_trials(cfg, [Trial("madqn_transformer", 0)])
+
+
+@pytest.mark.parametrize("changes, named", [
+    ({"base": "driver"}, "base and take go together"),
+    ({"take": [BRANCHES]}, "base and take go together"),
+    ({"base": "driver", "take": ["model.q_network.init_args.brnaches"]},
+     "recipe 'madqn' (" + str(grid.RECIPES_DIR / "madqn.yaml") + ") has no model.q_network.init_args.brnaches (no "
+     "model.q_network.init_args.brnaches; there: ['branches', 'head_hidden', 'n_actions'])"),
+    ({"base": "driver", "take": ["model.q_network.init_args.head_hidden"]},
+     "base 'driver' (" + str(grid.RECIPES_DIR / "driver.yaml") + ") has no model.q_network.init_args.head_hidden"),
+    ({"base": "nope", "take": [BRANCHES]}, "no recipe 'nope'"),
+    ({"base": "driver", "take": ["model..q_network"]}, "take must be a list of dotted keys"),
+])
+def test_a_composition_that_cannot_be_made_is_refused_naming_the_key(changes, named, tmp_path, capsys):
+    err = refused(capsys, "experiment", "--config", str(experiment_file(tmp_path, **changes)))
+    assert named in err, err
