@@ -1,0 +1,19 @@
+# Issue 18: the paper's three main representations under the strong learner of issue 17 (recipes/driver.yaml v3),
+# on the offramp task: every trial is driver.yaml with only its recipe's branches (model.q_network.init_args.branches;
+# the dueling head, the learner, the shield, the route mask and the rewards stay the driver's), 5 training seeds of
+# the recipe's full 1000 episodes, evaluated (last.ckpt) on the 100 TEST episodes (seeds 7000-7099) under the task's
+# own reward: nothing is selected in issue 18, so its evaluation is the test range's. The four ablations, and the
+# ablation pairs, are experiments/strong_third_offramp.yaml (a third of the budget, every recipe there).
+#   gitsr experiment --config experiments/strong_offramp.yaml && gitsr report runs/experiments/strong_offramp
+name: strong_offramp
+base: driver
+take: [model.q_network.init_args.branches]
+recipes: [gitsr, madqn_transformer, madqn]
+seeds: [0, 1, 2, 3, 4]
+overrides: {}
+eval_episodes: 100
+eval_seed: 7000
+eval_env_kwargs: {w_success: 0.0, w_route: 0.0}
+references: [random, sumo, keep]
+cpus_per_trial: 1
+max_retries: 1
