@@ -53,7 +53,7 @@ CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512), "shield": (0, 0)}
 HDV_CUT_IN = ("all", "ahead", "none")
 #: env arguments only a learned policy reads: its action mask (and the route mask, which is part of it) and its
 #: route input. The reference policies (random, keep lane, SUMO's driver) read neither.
-POLICY_ONLY = ("action_mask", "route_observation", "route_mask")
+POLICY_ONLY = ("action_mask", "route_observation", "route_mask", "route_commit")
 
 
 def reference_env_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
@@ -151,6 +151,12 @@ class TaskConfig:
             merge, a change onto the acceleration lane (and a ramp CAV's, which has no lane to go back to).
             SUMO's own strategic lane changing makes no such change. Part of the reported system, as the mask
             is. Default ``False``.
+        route_commit: with ``action_mask=True``, metres per lane still to cross within which a CAV commits to its
+            goal lane: where a CAV with ``L`` lanes to cross (as ``route_observation``'s) is less than
+            ``L * route_commit`` before where it must be in its goal lane and the mask allows a change that takes
+            one away, it may only make such a change or keep its lane and decelerate (never masked), as SUMO's
+            strategic lane changing does when the distance left runs short; with no such change allowed the mask
+            is unchanged. Part of the reported system, as the mask is. Default ``0`` (off).
         network_cache: folder for built road networks (default ``$XDG_CACHE_HOME/gitsr/networks`` or
             ``~/.cache/gitsr/networks``; where that cannot be written, a folder in the temporary
             directory, with a warning).
@@ -192,6 +198,7 @@ class TaskConfig:
     action_mask: bool = choice(False, (False, True))
     route_observation: bool = choice(False, (False, True))
     route_mask: bool = choice(False, (False, True))
+    route_commit: float = number(0.0, low=0.0)
     network_cache: str | os.PathLike | None = None
     sumo_args: tuple[str, ...] = ()
     render_mode: str | None = choice(None, (None, "rgb_array"))
@@ -239,6 +246,9 @@ class TaskConfig:
         if self.route_mask and not self.action_mask:
             raise ValueError("route_mask=True masks lane changes in the observation's action_mask: it needs "
                              "action_mask=True")
+        if self.route_commit > 0 and not self.action_mask:
+            raise ValueError(f"route_commit={self.route_commit} masks actions in the observation's action_mask: it "
+                             "needs action_mask=True")
 
     @classmethod
     def numbers(cls) -> dict[str, Number]:

@@ -105,7 +105,7 @@ class HighwayOffRampEnv(SumoTask):
     ``accel=3``, ``decel=3``, ``perception_range=50``, ``grid_cells=51``, ``intention_length=50``, ``w_speed=3``,
     ``w_collision=9``, ``w_intention=15``, ``w_success=0``, ``max_episode_steps=200``, ``cav_control="agent"``,
     ``cav_safety="off"``, ``shield_hdv_cut_in="all"``, ``action_mask=False``, ``route_observation=False``,
-    ``route_mask=False``, ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend="auto"``. The
+    ``route_mask=False``, ``route_commit=0``, ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend="auto"``. The
     configuration is checked as a whole first, before a road is built or SUMO started: every numeric field (finite, an
     integer where a count, in its range; ``OffRampConfig.numbers()``), the choices, the relations; a ``ValueError``
     names the field, and an unknown field is refused with the known ones named. ``cav_control="sumo"``: SUMO drives

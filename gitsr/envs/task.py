@@ -20,7 +20,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, LAT_LEFT, LAT_RIGHT, N_ACTIONS, N_LAT, N_LON, compose
+from gitsr.envs.actions import (LANE_CHANGE, LAT_KEEP, LAT_LEFT, LAT_RIGHT, LON_DECELERATE, N_ACTIONS, N_LAT, N_LON,
+                                 compose)
 from gitsr.envs.masking import action_mask
 from gitsr.envs.network import VEHICLE_LENGTH
 from gitsr.envs.observation import SceneGeometry, SceneObservation, VehicleState
@@ -451,6 +452,8 @@ class SumoTask(gym.Env):
                            self.network.v_max)
         if cfg.route_mask:
             self._mask_route(mask)
+        if cfg.route_commit > 0:
+            self._commit_route(mask)
         return mask
 
     def _mask_route(self, mask: np.ndarray) -> None:
@@ -466,6 +469,29 @@ class SumoTask(gym.Env):
             away = near & (np.asarray(after) > np.asarray(lanes))
             columns = np.array([compose(lat, lon) for lon in range(N_LON)])
             mask[np.ix_(np.flatnonzero(away), columns)] = 0
+
+    def _commit_route(self, mask: np.ndarray) -> None:
+        """``route_commit > 0``, in place: a CAV on the road with ``L > 0`` lanes to cross, less than
+        ``L * route_commit`` before where it must be in its goal lane, and a change allowed that takes a lane away
+        (:meth:`_route_need` for the row of the change) may only make such a change or keep its lane and
+        decelerate, which stays allowed (the mask's invariant: some action is always allowed, and that one is
+        safe)."""
+        n, state = self.n_cavs, self._state
+        lanes, dist = (np.asarray(a, np.float64) for a in self._route_need())
+        rows = state.lane[:n].astype(np.int64)
+        toward = np.zeros((n, N_LAT), bool)
+        for lat in (LAT_LEFT, LAT_RIGHT):
+            after, _ = self._route_need(rows + LANE_CHANGE[lat])
+            toward[:, lat] = (np.asarray(after) < lanes) & (rows + LANE_CHANGE[lat] >= 0)  # no row is right of 0
+        columns = np.array([[compose(lat, lon) for lon in range(N_LON)] for lat in range(N_LAT)])  # (lat, lon)
+        allowed_toward = (mask[:, columns] > 0).any(axis=2) & toward  # (n, lat)
+        commit = (state.present[:n] & (lanes > 0) & np.isfinite(dist) & (dist >= 0)
+                  & (dist < lanes * self.config.route_commit) & allowed_toward.any(axis=1))
+        keep_decel = compose(LAT_KEEP, LON_DECELERATE)
+        for i in np.flatnonzero(commit):
+            for lat in range(N_LAT):
+                if not toward[i, lat]:
+                    mask[i, [a for a in columns[lat] if a != keep_decel]] = 0
 
     def _can_change(self) -> np.ndarray:
         """``(n_cavs, 3)`` bool by lateral part: whether it leads to a lane the env would change to (keep: always)."""

@@ -7,9 +7,9 @@ import pytest
 import gitsr
 from gitsr.envs import make
 from gitsr.envs.observation import VehicleState
-from gitsr.envs.actions import LAT_KEEP, LAT_LEFT, LAT_RIGHT, LON_MAINTAIN, compose
+from gitsr.envs.actions import LAT_KEEP, LAT_LEFT, LAT_RIGHT, LON_DECELERATE, LON_MAINTAIN, compose
 from gitsr.envs.sumo import Departure
-from gitsr.envs.tracker import DRIVING
+from gitsr.envs.tracker import DRIVING, EXITED
 
 
 def scene(env, rows):
@@ -159,6 +159,85 @@ def test_the_route_mask_needs_the_action_mask():
         make(gitsr.MERGE_ENV_ID, route_mask=True)
     with pytest.raises(ValueError, match="route_mask must be true or false"):
         make(gitsr.MERGE_ENV_ID, action_mask=True, route_mask="yes")
+
+
+def committed(env, rows, mask=None):
+    """The actions route_commit leaves each CAV on a hand-built scene (rows as :func:`scene`), from ``mask``
+    (default all allowed): per CAV the sorted (lateral, longitudinal) names of the allowed ones, or "all"."""
+    scene(env, rows)
+    mask = np.ones((env.n_cavs, 9), np.int8) if mask is None else mask.copy()
+    env._commit_route(mask)
+    lat_names, lon_names = {LAT_KEEP: "keep", LAT_LEFT: "left", LAT_RIGHT: "right"}, ["acc", "maintain", "dec"]
+    out = []
+    for i in range(env.n_cavs):
+        allowed = [f"{lat_names[a // 3]} {lon_names[a % 3]}" for a in np.flatnonzero(mask[i])]
+        out.append("all" if len(allowed) == 9 else sorted(allowed))
+    return out
+
+
+def test_route_commit_leaves_only_changes_toward_the_goal_lane_or_braking_where_the_distance_runs_short(
+        make_env, make_merge_env):
+    assert (LON_MAINTAIN, LON_DECELERATE) == (1, 2)  # the names committed() gives
+    env = make_env(cav_exits=[1, 1, 1, 2], action_mask=True, route_commit=60.0)  # exits at 250 and 370 m
+    toward_right = ["keep dec", "right acc", "right dec", "right maintain"]
+    # CAV 0: 2 lanes to cross 100 m before exit 1 (< 120 m): commits; CAV 1: 1 lane, 100 m (>= 60 m): not yet;
+    # CAV 2: in lane 0 (nothing to cross); CAV 3: 1 lane, 50 m before exit 2: commits
+    assert committed(env, [(0, 150.0, 2), (1, 150.0, 1), (2, 240.0, 0), (3, 320.0, 1)]) == [
+        toward_right, "all", "all", toward_right]
+    # past its diverge nothing can be mended: no change takes a lane away, the mask is unchanged
+    assert committed(env, [(0, 260.0, 1)])[0] == "all"
+    # no change toward the goal allowed (an unsafe gap): the mask is left as it is, keep lane included
+    unsafe = np.ones((4, 9), np.int8)
+    unsafe[0, [compose(LAT_RIGHT, lon) for lon in range(3)]] = 0
+    assert committed(env, [(0, 150.0, 2)], unsafe)[0] == sorted(
+        f"{lat} {lon}" for lat in ("keep", "left") for lon in ("acc", "maintain", "dec"))
+    # only the slowest change toward the goal allowed: that one, and keep lane braking
+    slow = unsafe.copy()
+    slow[0, compose(LAT_RIGHT, LON_DECELERATE)] = 1
+    assert committed(env, [(0, 150.0, 2)], slow)[0] == ["keep dec", "right dec"]
+    merge = make_merge_env(n_cavs=4, action_mask=True, route_commit=60.0)  # CAVs 0, 1 start on the ramp
+    end = merge.network.accel_end
+    toward_left = ["keep dec", "left acc", "left dec", "left maintain"]
+    # ramp CAVs in the acceleration lane 40 m and 80 m before its end; a main-road CAV on it 30 m before; one beside
+    assert committed(merge, [(0, end - 40.0, 0), (1, end - 80.0, 0), (2, end - 30.0, 0), (3, end - 30.0, 1)]) == [
+        toward_left, "all", toward_left, "all"]
+    # a change to a row that does not exist (right of row 0) takes no lane away, whatever the mask given says
+    assert committed(merge, [(0, end - 40.0, 0)])[0] == toward_left
+
+
+@pytest.mark.parametrize("route_commit", [60.0, 0.0])
+def test_with_route_commit_a_cav_that_keeps_its_lane_where_allowed_reaches_its_ramp(make_env, route_commit):
+    # exit-1 CAVs in lane 2 that keep their lane and speed whenever the mask allows it, else change right:
+    # SUMO's own lane index says where they are after each step; off (0) they never leave lane 2 and miss exit 1
+    env = make_env(n_hdvs=0, cav_exits=[1, 1, 2, 2], action_mask=True, route_commit=route_commit)
+    obs, _ = env.reset(options={"departures": [Departure("cav", 0, lane=2, x=20.0, speed=10.0),
+                                               Departure("cav", 1, lane=2, x=60.0, speed=10.0)]})
+    keep, right = compose(LAT_KEEP, LON_MAINTAIN), compose(LAT_RIGHT, LON_MAINTAIN)
+    seen: dict[str, set[int]] = {"cav0": set(), "cav1": set()}
+    for _ in range(80):
+        mask = obs["action_mask"]
+        action = np.where(mask[:, keep] > 0, keep, np.where(mask[:, right] > 0, right, compose(LAT_KEEP, LON_DECELERATE)))
+        obs, _, terminated, truncated, info = env.step(action)
+        for vid in seen:
+            if vid in env.sumo.vehicle.getIDList() and env.sumo.vehicle.getRoadID(vid).startswith("main"):
+                seen[vid].add(env.sumo.vehicle.getLaneIndex(vid))
+        if terminated or truncated:
+            break
+    status = info["cav_status"][:2].tolist()
+    if route_commit:
+        assert all(0 in lanes for lanes in seen.values()), seen  # both reached lane 0 on the main road
+        assert status == [EXITED, EXITED]  # on their own ramp
+    else:
+        assert seen == {"cav0": {2}, "cav1": {2}} and EXITED not in status
+
+
+def test_route_commit_needs_the_action_mask_and_a_distance():
+    with pytest.raises(ValueError, match="route_commit=50.0 masks actions .* needs action_mask=True"):
+        make(gitsr.ENV_ID, route_commit=50.0)
+    with pytest.raises(ValueError, match="route_commit"):
+        make(gitsr.ENV_ID, action_mask=True, route_commit=-1.0)
+    with pytest.raises(ValueError, match="route_commit"):
+        make(gitsr.ENV_ID, action_mask=True, route_commit=float("nan"))
 
 
 @pytest.mark.parametrize("route_mask", [True, False])
