@@ -8,7 +8,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["bootstrap_ci", "iqm", "welch", "probability_of_improvement", "holm", "hedges_g", "hedges_g_ci",
-           "stratified_bootstrap_ci"]
+           "stratified_bootstrap_ci", "welch_power", "seeds_for_power"]
 
 
 def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_resamples: int = 10_000,
@@ -128,3 +128,49 @@ def stratified_bootstrap_ci(scores: Sequence[Sequence[float]] | np.ndarray, stat
         values = trim_mean(flat, 0.25, axis=1)
     alpha = (1.0 - level) / 2
     return float(np.quantile(values, alpha)), float(np.quantile(values, 1.0 - alpha))
+
+
+def welch_power(delta: float, sd_a: float, sd_b: float, n_a: int, n_b: int, alpha: float = 0.05) -> float:
+    """Power of :func:`welch`'s two-sided test at level ``alpha`` to find a true difference of means ``delta``
+    between samples of ``n_a`` and ``n_b`` values with standard deviations ``sd_a`` and ``sd_b``: the noncentral t
+    distribution with the Welch-Satterthwaite degrees of freedom (with equal spreads and sizes, Student's test's
+    exact power)."""
+    from scipy.stats import nct
+    from scipy.stats import t as student
+
+    if n_a < 2 or n_b < 2:
+        raise ValueError(f"Welch's test needs at least 2 values on each side, got {n_a} and {n_b}")
+    if not (0.0 < alpha < 1.0) or not all(np.isfinite([delta, sd_a, sd_b])) or min(sd_a, sd_b) < 0:
+        raise ValueError(f"need a finite delta, spreads >= 0 and 0 < alpha < 1, got {delta}, {sd_a}, {sd_b}, {alpha}")
+    va, vb = sd_a ** 2 / n_a, sd_b ** 2 / n_b
+    if va + vb == 0:
+        return 1.0 if delta != 0 else alpha  # no spread: any difference is seen
+    df = (va + vb) ** 2 / (va ** 2 / (n_a - 1) + vb ** 2 / (n_b - 1))
+    ncp, crit = abs(delta) / np.sqrt(va + vb), student.ppf(1.0 - alpha / 2.0, df)
+    power = float(nct.sf(crit, df, ncp) + nct.cdf(-crit, df, ncp))
+    if not np.isfinite(power):  # scipy's noncentral t fails far in its tail (a large df and ncp): the normal limit
+        from scipy.stats import norm
+
+        power = float(norm.sf(crit - ncp) + norm.cdf(-crit - ncp))
+    return power
+
+
+def seeds_for_power(delta: float, sd_a: float, sd_b: float, alpha: float = 0.05, power: float = 0.8,
+                    most: int = 10_000) -> int | None:
+    """The fewest seeds a side (at least 2) at which :func:`welch_power` reaches ``power``; ``None`` beyond
+    ``most`` (e.g. no difference: ``delta == 0`` is found at rate ``alpha`` only)."""
+    if not (0.0 < power < 1.0):
+        raise ValueError(f"power must be in (0, 1), got {power}")
+
+    def enough(n: int) -> bool:
+        return welch_power(delta, sd_a, sd_b, n, n, alpha) >= power
+
+    low, high = 1, 2  # not enough(low) (no test with one seed a side): double high until enough, then bisect
+    while not enough(high):
+        if high >= most:
+            return None
+        low, high = high, min(2 * high, most)
+    while high - low > 1:
+        mid = (low + high) // 2
+        low, high = (low, mid) if enough(mid) else (mid, high)
+    return high

@@ -164,3 +164,26 @@ def test_a_p_that_is_not_a_number_is_shown_and_left_out_of_the_family():
     row = next(line for line in table.splitlines() if line.startswith("| a vs b | success rate"))
     assert "| nan | n/a |" in row
     assert "Holm-Bonferroni over the 2 tests" in table  # collisions and return; not the NaN one
+
+
+def test_welch_power_has_the_textbook_sample_sizes_and_matches_a_simulation():
+    from scipy.stats import ttest_ind
+
+    from gitsr.experiments.stats import seeds_for_power, welch_power
+
+    # equal spreads and sizes: Student's test's exact power; d = 1 needs 17 a side and d = 0.5 64 (Cohen, 1988)
+    assert seeds_for_power(1.0, 1.0, 1.0) == 17 and seeds_for_power(1.0, 2.0, 2.0) == 64
+    assert welch_power(1.0, 1.0, 1.0, 16, 16) < 0.8 <= welch_power(1.0, 1.0, 1.0, 17, 17)
+    assert welch_power(0.0, 1.0, 1.0, 5, 5) == pytest.approx(0.05)  # no difference: found at the level's rate
+    assert seeds_for_power(0.0, 1.0, 1.0) is None and seeds_for_power(10.0, 1.0, 1.0) == 2
+    assert seeds_for_power(1.0, 1.0, 1.0, alpha=0.05 / 24) > seeds_for_power(1.0, 1.0, 1.0)  # a stricter level
+    assert welch_power(1.0, 1.0, 1.0, 5000, 5000) == 1.0  # far in the tail, where scipy's noncentral t fails
+    # unequal spreads: the rejection rate of scipy's Welch test on simulated samples
+    rng, n, runs = np.random.default_rng(0), 10, 2000
+    rate = np.mean([ttest_ind(rng.normal(1.2, 1.0, n), rng.normal(0.0, 1.5, n), equal_var=False).pvalue < 0.05
+                    for _ in range(runs)])
+    assert rate == pytest.approx(welch_power(1.2, 1.0, 1.5, n, n), abs=0.03)
+    with pytest.raises(ValueError, match="at least 2 values"):
+        welch_power(1.0, 1.0, 1.0, 1, 5)
+    with pytest.raises(ValueError, match="finite"):
+        welch_power(float("nan"), 1.0, 1.0, 5, 5)
