@@ -37,3 +37,4 @@ def test_the_seeds_to_detect_each_pairs_difference_at_both_levels(power, tmp_pat
     (tmp_path / "empty.csv").write_text("method,seeds,success rate\nkeep (reference),-,0.1 ± 0.0\n")
     with pytest.raises(SystemExit, match="no method with a spread"):
         power.main([str(tmp_path / "empty.csv"), "--tests", "3"])
+

@@ -1,0 +1,128 @@
+"""Why CAVs miss their goal lane: per CAV, the steps it spent within ``--window`` m of where it must be in its goal
+lane with lanes still to cross; its speed there against the speed of the vehicles beside it in the lane it must
+change into, how often the action mask allowed a change toward its goal, and what its policy chose.
+
+    python scripts/failure_trace.py runs/experiments/driver3_merge/trials/driver-seed2/checkpoints/last.ckpt \\
+        --seed 5000 --episodes 100
+
+CAVs that succeeded and CAVs that failed are tabulated apart (a CAV counts where it had a lane to cross inside the
+window at least once). One process, the checkpoint's env under the task's own reward (``--env-kwargs`` update it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+import numpy as np
+
+
+def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: float,
+          env_kwargs: dict[str, Any]) -> dict[str, list[dict[str, float]]]:
+    """outcome ("succeeded" / "failed") -> one record per CAV that had lanes to cross inside the window."""
+    import torch
+
+    torch.set_num_threads(1)
+    from gitsr.envs import make
+    from gitsr.envs.actions import LANE_CHANGE, LAT_KEEP, LAT_LEFT, LAT_RIGHT, LON_ACCELERATE, LON_DECELERATE, N_LON
+    from gitsr.envs.tracker import ABSENT, EXITED
+    from gitsr.evaluation import _n_cavs, resolve_policy
+
+    _, env_id, kwargs, make_policy = resolve_policy(None, checkpoint, None, {"w_success": 0.0, "w_route": 0.0,
+                                                                             **env_kwargs})
+    env = make(env_id, **kwargs)
+    task = env.unwrapped
+    if not task.masks_actions:
+        raise SystemExit(f"{checkpoint}: its env has no action mask to read")
+    out: dict[str, list[dict[str, float]]] = {"succeeded": [], "failed": []}
+    policy = make_policy(_n_cavs(env), seed)
+    try:
+        for s in range(seed, seed + episodes):
+            obs, _ = env.reset(seed=s)
+            n = task.n_cavs
+            books = [dict(steps=0, speed=0.0, beside=0.0, beside_steps=0, allowed=0, accelerate=0, decelerate=0)
+                     for _ in range(n)]
+            while True:
+                action = np.asarray(policy(obs))
+                state = task._state
+                lanes, dist = (np.asarray(a, np.float64) for a in task._route_need())
+                rows = state.lane[:n].astype(np.int64)
+                for i in np.flatnonzero(state.present[:n] & (lanes > 0) & (dist >= 0) & (dist < window)):
+                    toward = [lat for lat in (LAT_LEFT, LAT_RIGHT) if rows[i] + LANE_CHANGE[lat] >= 0 and
+                              task._route_need(rows + LANE_CHANGE[lat])[0][i] < lanes[i]]
+                    b = books[i]
+                    b["steps"] += 1
+                    b["speed"] += float(state.v[i])
+                    if any(obs["action_mask"][i, lat * N_LON:(lat + 1) * N_LON].any() for lat in toward):
+                        b["allowed"] += 1
+                    lon = int(action[i]) % N_LON
+                    b["accelerate"] += lon == LON_ACCELERATE and int(action[i]) // N_LON == LAT_KEEP
+                    b["decelerate"] += lon == LON_DECELERATE and int(action[i]) // N_LON == LAT_KEEP
+                    for lat in toward:
+                        near = (state.present & (state.lane == rows[i] + LANE_CHANGE[lat])
+                                & (np.abs(state.x - state.x[i]) < beside))
+                        near[i] = False
+                        if near.any():
+                            b["beside"] += float(state.v[near].mean())
+                            b["beside_steps"] += 1
+                obs, _, terminated, truncated, info = env.step(action)
+                if terminated or truncated:
+                    break
+            for i, status in enumerate(info["cav_status"]):
+                b = books[i]
+                if status == ABSENT or b["steps"] == 0:
+                    continue
+                out["succeeded" if status == EXITED else "failed"].append(
+                    {"steps": b["steps"], "speed": b["speed"] / b["steps"],
+                     "beside": b["beside"] / b["beside_steps"] if b["beside_steps"] else float("nan"),
+                     "allowed": b["allowed"] / b["steps"], "accelerate": b["accelerate"] / b["steps"],
+                     "decelerate": b["decelerate"] / b["steps"]})
+    finally:
+        env.close()
+    return out
+
+
+def _mean(values: list[float]) -> float:
+    """The mean of the numbers (a CAV with no vehicle beside it has none for that column); NaN for none."""
+    kept = [v for v in values if np.isfinite(v)]
+    return float(np.mean(kept)) if kept else float("nan")
+
+
+def table(results: dict[str, list[dict[str, float]]], window: float) -> str:
+    lines = [f"| CAVs with a lane to cross within {window:g} m | CAVs | steps there | their speed (m/s) | speed "
+             "beside them in the lane to change into (m/s) | steps a change toward the goal was allowed | steps "
+             "keeping the lane accelerating | steps keeping the lane braking |", "|---|---|---|---|---|---|---|---|"]
+    for outcome, rows in results.items():
+        if not rows:
+            lines.append(f"| {outcome} | 0 | - | - | - | - | - | - |")
+            continue
+
+        means = {k: _mean([r[k] for r in rows]) for k in rows[0]}
+        lines.append(f"| {outcome} | {len(rows)} | {means['steps']:.1f} | {means['speed']:.1f} | "
+                     f"{means['beside']:.1f} | {means['allowed']:.2f} | {means['accelerate']:.2f} | "
+                     f"{means['decelerate']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoint", nargs="+")
+    parser.add_argument("--seed", type=int, required=True)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--window", type=float, default=100.0, help="metres before the point of no return")
+    parser.add_argument("--beside", type=float, default=40.0, help="metres either side counted as beside")
+    parser.add_argument("--env-kwargs", type=json.loads, default={})
+    args = parser.parse_args(argv)
+    results: dict[str, list[dict[str, float]]] = {"succeeded": [], "failed": []}
+    for ckpt in args.checkpoint:
+        for outcome, rows in trace(ckpt, args.seed, args.episodes, args.window, args.beside, args.env_kwargs).items():
+            results[outcome] += rows
+    print(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, {len(args.checkpoint)} checkpoint(s)\n")
+    print(table(results, args.window))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
