@@ -42,14 +42,17 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
         for s in range(seed, seed + episodes):
             obs, _ = env.reset(seed=s)
             n = task.n_cavs
-            books = [dict(steps=0, speed=0.0, beside=0.0, beside_steps=0, allowed=0, accelerate=0, decelerate=0)
-                     for _ in range(n)]
+            books = [dict(steps=0, speed=0.0, beside=0.0, beside_steps=0, allowed=0, accelerate=0, decelerate=0,
+                          chose=0, refused=0) for _ in range(n)]
             while True:
                 action = np.asarray(policy(obs))
                 state = task._state
                 lanes, dist = (np.asarray(a, np.float64) for a in task._route_need())
                 rows = state.lane[:n].astype(np.int64)
-                for i in np.flatnonzero(state.present[:n] & (lanes > 0) & (dist >= 0) & (dist < window)):
+                # dist > 0: before the point of no return (past it the off-ramp task counts no distance left)
+                inside = np.flatnonzero(state.present[:n] & (lanes > 0) & (dist > 0) & (dist < window))
+                chose_toward = {}
+                for i in inside:
                     toward = [lat for lat in (LAT_LEFT, LAT_RIGHT) if rows[i] + LANE_CHANGE[lat] >= 0 and
                               task._route_need(rows + LANE_CHANGE[lat])[0][i] < lanes[i]]
                     b = books[i]
@@ -57,6 +60,8 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
                     b["speed"] += float(state.v[i])
                     if any(obs["action_mask"][i, lat * N_LON:(lat + 1) * N_LON].any() for lat in toward):
                         b["allowed"] += 1
+                    chose_toward[i] = int(action[i]) // N_LON in toward
+                    b["chose"] += chose_toward[i]
                     lon = int(action[i]) % N_LON
                     b["accelerate"] += lon == LON_ACCELERATE and int(action[i]) // N_LON == LAT_KEEP
                     b["decelerate"] += lon == LON_DECELERATE and int(action[i]) // N_LON == LAT_KEEP
@@ -68,6 +73,9 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
                             b["beside"] += float(state.v[near].mean())
                             b["beside_steps"] += 1
                 obs, _, terminated, truncated, info = env.step(action)
+                if "executed_action" in info:  # the shield: a change toward the goal replaced by keeping the lane
+                    for i, chose in chose_toward.items():
+                        books[i]["refused"] += chose and int(info["executed_action"][i]) // N_LON == LAT_KEEP
                 if terminated or truncated:
                     break
             for i, status in enumerate(info["cav_status"]):
@@ -77,7 +85,8 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
                 out["succeeded" if status == EXITED else "failed"].append(
                     {"steps": b["steps"], "speed": b["speed"] / b["steps"],
                      "beside": b["beside"] / b["beside_steps"] if b["beside_steps"] else float("nan"),
-                     "allowed": b["allowed"] / b["steps"], "accelerate": b["accelerate"] / b["steps"],
+                     "allowed": b["allowed"] / b["steps"], "chose": b["chose"] / b["steps"],
+                     "refused": b["refused"] / b["steps"], "accelerate": b["accelerate"] / b["steps"],
                      "decelerate": b["decelerate"] / b["steps"]})
     finally:
         env.close()
@@ -93,15 +102,17 @@ def _mean(values: list[float]) -> float:
 def table(results: dict[str, list[dict[str, float]]], window: float) -> str:
     lines = [f"| CAVs with a lane to cross within {window:g} m | CAVs | steps there | their speed (m/s) | speed "
              "beside them in the lane to change into (m/s) | steps a change toward the goal was allowed | steps "
-             "keeping the lane accelerating | steps keeping the lane braking |", "|---|---|---|---|---|---|---|---|"]
+             "choosing such a change | steps it was refused by the shield | steps keeping the lane accelerating | steps "
+             "keeping the lane braking |", "|---|---|---|---|---|---|---|---|---|---|"]
     for outcome, rows in results.items():
         if not rows:
-            lines.append(f"| {outcome} | 0 | - | - | - | - | - | - |")
+            lines.append(f"| {outcome} | 0 |" + " - |" * 8)
             continue
 
         means = {k: _mean([r[k] for r in rows]) for k in rows[0]}
         lines.append(f"| {outcome} | {len(rows)} | {means['steps']:.1f} | {means['speed']:.1f} | "
-                     f"{means['beside']:.1f} | {means['allowed']:.2f} | {means['accelerate']:.2f} | "
+                     f"{means['beside']:.1f} | {means['allowed']:.2f} | {means['chose']:.2f} | {means['refused']:.2f} | "
+                     f"{means['accelerate']:.2f} | "
                      f"{means['decelerate']:.2f} |")
     return "\n".join(lines) + "\n"
 
