@@ -1,21 +1,17 @@
 """scripts/evaluate_settings.py's tables, on hand-made results with known answers (no SUMO)."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "evaluate_settings.py"
+from . import load_script
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("evaluate_settings", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("evaluate_settings")
 
 
 def episode(success, collisions, speed, status, goals, replaced=0):
@@ -68,10 +64,7 @@ def test_jobs_refuse_an_experiment_without_trained_trials(script, tmp_path):
 
 @pytest.fixture(scope="module")
 def efficiency():
-    spec = importlib.util.spec_from_file_location("sample_efficiency", SCRIPT.with_name("sample_efficiency.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("sample_efficiency")
 
 
 def test_first_reach_is_the_end_of_the_first_window_at_the_threshold(efficiency):

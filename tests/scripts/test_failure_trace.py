@@ -1,15 +1,10 @@
 """scripts/failure_trace.py's table on hand-made records with known answers (no SUMO)."""
 
-import importlib.util
-from pathlib import Path
-
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "failure_trace.py"
+from . import load_script
 
 
 def test_the_failure_trace_table_averages_cavs_and_skips_those_with_no_vehicle_beside():
-    spec = importlib.util.spec_from_file_location("failure_trace", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script("failure_trace")
     row = {"steps": 10, "speed": 8.0, "beside": 20.0, "allowed": 0.0, "chose": 0.3, "refused": 0.1, "accelerate": 0.2,
            "decelerate": 0.6}
     results = {"succeeded": [dict(row, speed=18.0, beside=float("nan"), allowed=0.5)],

@@ -1,19 +1,13 @@
 """scripts/power.py on a hand-made results.csv with known answers."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "power.py"
+from . import load_script
 
 
 @pytest.fixture(scope="module")
 def power():
-    spec = importlib.util.spec_from_file_location("power", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("power")
 
 
 def test_the_seeds_to_detect_each_pairs_difference_at_both_levels(power, tmp_path, capsys):
