@@ -197,7 +197,7 @@ class ExperimentConfig:
             for part in parents:
                 node = node[part]
             node[last] = value
-        header = (f"# composed by experiment {self.name}: {base_path} with {', '.join(self.take)} from {path}\n")
+        header = f"# composed by experiment {self.name}: {base_path} with {', '.join(self.take)} from {path}\n"
         return header + yaml.safe_dump(composed, sort_keys=False)
 
     @property
@@ -811,7 +811,6 @@ def check_trials(cfg: ExperimentConfig, trials: list[Trial], references: bool = 
             config_check(env_id, {**trained, **cfg.eval_env_kwargs})
         except ValueError as exc:
             raise ValueError(f"{what}: eval_env_kwargs: {_one_line(exc)}") from None
-
 
     parser = fit_parser() if trials else None  # a few seconds: only when some trial is to run
     learners_checked: set[str] = set()
