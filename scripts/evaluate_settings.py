@@ -8,8 +8,8 @@ on the seeds given (the test range).
     python scripts/evaluate_settings.py runs/experiments/driver_offramp --seed 7000 --episodes 100 \
         --output docs/results/driver_offramp/test
 
-Several experiment folders are one population where their trials share the env and have distinct names (the
-same recipe, seeds trained in two experiments).
+Several experiment folders are one population where their trials ran one configuration but the seed and have
+distinct names (the same recipe, seeds trained in two experiments).
 
 Each evaluation is one JSON in ``--output`` (kept: a rerun skips what exists), run in its own process (libsumo:
 one simulation per process), ``--jobs`` at a time. ``summary.md`` there holds the tables: per setting, the
@@ -159,7 +159,8 @@ def configuration(checkpoint: Path) -> dict[str, Any]:
 def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: Path, settings: dict[str, dict],
              checkpoint: str = "last", references: tuple[str, ...] = REFERENCES) -> list[dict]:
     """The evaluations of every trial of ``experiments`` (one folder, or several whose trials are one population:
-    the same env, distinct trial names) under each setting, and of the references where the traffic changes."""
+    one configuration but the seed, distinct trial names) under each setting, and of the references where the
+    traffic changes."""
     folders = [experiments] if isinstance(experiments, Path) else list(experiments)
     name = f"{checkpoint}.ckpt"
     trials = []
@@ -277,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("experiment", type=Path, nargs="+",
                         help="an experiment's results folder, runs/experiments/<name>; or several, whose trials "
-                             "(distinct names, the same env) are tabulated as one population")
+                             "(distinct names, one configuration but the seed) are tabulated as one population")
     parser.add_argument("--seed", type=int, required=True, help="the first evaluation seed")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--output", type=Path, required=True)

@@ -49,12 +49,12 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
                 state = task._state
                 lanes, dist = (np.asarray(a, np.float64) for a in task._route_need())
                 rows = state.lane[:n].astype(np.int64)
+                toward_all = task.route_toward()
                 # dist > 0: before the point of no return (past it the off-ramp task counts no distance left)
                 inside = np.flatnonzero(state.present[:n] & (lanes > 0) & (dist > 0) & (dist < window))
                 chose_toward = {}
                 for i in inside:
-                    toward = [lat for lat in (LAT_LEFT, LAT_RIGHT) if rows[i] + LANE_CHANGE[lat] >= 0 and
-                              task._route_need(rows + LANE_CHANGE[lat])[0][i] < lanes[i]]
+                    toward = [lat for lat in (LAT_LEFT, LAT_RIGHT) if toward_all[i, lat]]
                     b = books[i]
                     b["steps"] += 1
                     b["speed"] += float(state.v[i])

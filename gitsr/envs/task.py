@@ -470,6 +470,18 @@ class SumoTask(gym.Env):
             columns = np.array([compose(lat, lon) for lon in range(N_LON)])
             mask[np.ix_(np.flatnonzero(away), columns)] = 0
 
+    def route_toward(self) -> np.ndarray:
+        """``(n_cavs, 3)`` bool by lateral part: whether a lane change that way takes a lane away from those the CAV
+        still has to cross to its goal lane (:meth:`_route_need`); keep lane never does, nor a change to a row right
+        of row 0, which does not exist."""
+        rows = self._state.lane[:self.n_cavs].astype(np.int64)
+        lanes = np.asarray(self._route_need()[0], np.float64)
+        toward = np.zeros((self.n_cavs, N_LAT), bool)
+        for lat in (LAT_LEFT, LAT_RIGHT):
+            after, _ = self._route_need(rows + LANE_CHANGE[lat])
+            toward[:, lat] = (np.asarray(after) < lanes) & (rows + LANE_CHANGE[lat] >= 0)
+        return toward
+
     def _commit_route(self, mask: np.ndarray) -> None:
         """``route_commit > 0``, in place: a CAV on the road with ``L > 0`` lanes to cross, less than
         ``L * route_commit`` before where it must be in its goal lane, and a change allowed that takes a lane away
@@ -478,11 +490,7 @@ class SumoTask(gym.Env):
         safe)."""
         n, state = self.n_cavs, self._state
         lanes, dist = (np.asarray(a, np.float64) for a in self._route_need())
-        rows = state.lane[:n].astype(np.int64)
-        toward = np.zeros((n, N_LAT), bool)
-        for lat in (LAT_LEFT, LAT_RIGHT):
-            after, _ = self._route_need(rows + LANE_CHANGE[lat])
-            toward[:, lat] = (np.asarray(after) < lanes) & (rows + LANE_CHANGE[lat] >= 0)  # no row is right of 0
+        toward = self.route_toward()
         columns = np.array([[compose(lat, lon) for lon in range(N_LON)] for lat in range(N_LAT)])  # (lat, lon)
         allowed_toward = (mask[:, columns] > 0).any(axis=2) & toward  # (n, lat)
         commit = (state.present[:n] & (lanes > 0) & np.isfinite(dist) & (dist >= 0)
