@@ -7,6 +7,7 @@ mid-trial has its trial finished on another node, resumed from the checkpoint th
 
 import json
 import os
+import secrets
 import shutil
 import socket
 import subprocess
@@ -121,14 +122,28 @@ def cluster():
         pytest.skip(why)
     home = Path(tempfile.mkdtemp(prefix="gitsr-driver-", dir="/tmp"))
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # Ray's socket paths must stay under ~107 characters
-    c = Cluster(home, temp)
+    # Ray 2.61 starts a cluster with token authentication on: every node and every driver needs the same token.
+    # `ray start` refuses to make one, and only a local ray.init() writes ~/.ray/auth_token, so without this the
+    # cluster came up only where an earlier test had run a local Ray. The cluster's own token, for the whole module
+    # (the nodes, `ray status` and the gitsr drivers below inherit it), visible inside the workers' namespaces.
+    token = Path(temp) / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    previous = os.environ.get("RAY_AUTH_TOKEN_PATH")
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
+    c = None
     try:
+        c = Cluster(home, temp)
         for n in (2, 3):  # one at a time: two nodes joining at once on one host can race for a port
             c.add_worker(gpus=1)  # a GPU in name only (none here): what Ray assigns a trial is checked
             c.wait_nodes(n)
         yield c
     finally:
-        c.stop()
+        if c is not None:
+            c.stop()
+        if previous is None:
+            os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
+        else:
+            os.environ["RAY_AUTH_TOKEN_PATH"] = previous
         shutil.rmtree(temp, ignore_errors=True)
         shutil.rmtree(home, ignore_errors=True)
 

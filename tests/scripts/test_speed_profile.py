@@ -1,0 +1,32 @@
+"""scripts/speed_profile.py's table on hand-made cells with known answers (no SUMO)."""
+
+import pytest
+
+from . import load_script
+
+
+def test_the_speed_profile_table_means_each_cell_and_weights_the_total_by_cav_steps():
+    module = load_script("speed_profile")
+    learned = {(1, 0, 1): [30.0, 10], (1, 1, 0): [220.0, 10]}  # 3 m/s in row 1, then 22 m/s in row 0
+    sumo = {(1, 0, 1): [130.0, 10], (2, 3, 0): [40.0, 2]}
+    lines = module.table(learned, sumo, 100.0).splitlines()
+    assert lines[2] == "| 1 | 0-100 | 1 | 3.00 | 10 | 13.00 | 10 |"
+    assert lines[3] == "| 1 | 100-200 | 0 | 22.00 | 10 | - | 0 |"  # a cell only one policy visited
+    assert lines[4] == "| 2 | 300-400 | 0 | - | 0 | 20.00 | 2 |"
+    assert lines[5] == "| all | all | all | 12.50 | 20 | 14.17 | 12 |"  # 250 / 20 and 170 / 12
+    assert len(lines) == 6
+
+
+@pytest.mark.parametrize("argv", [["x.ckpt", "--seed", "0", "--bin", "0"], ["x.ckpt", "--seed", "0", "--bin", "nan"],
+                                  ["x.ckpt", "--seed", "0", "--episodes", "0"]])
+def test_bad_arguments_are_refused_before_anything_runs(argv):
+    with pytest.raises(SystemExit, match="--episodes must be at least 1"):
+        load_script("speed_profile").main(argv)
+
+
+def test_keep_lane_drives_its_depart_speed_in_every_cell_of_a_real_episode():
+    """SUMO: ``keep`` holds each CAV's lane and its depart speed (10 m/s), so every cell reads 10, in the lane rows
+    the CAVs departed in, along the whole road."""
+    cells = load_script("speed_profile").profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {})
+    assert cells and all(steps > 0 and total == pytest.approx(10.0 * steps) for total, steps in cells.values())
+    assert len({stretch for _, stretch, _ in cells}) >= 3  # the CAVs drove past several stretches
