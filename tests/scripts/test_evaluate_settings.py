@@ -173,15 +173,19 @@ def test_the_references_run_where_the_traffic_changes_not_where_only_the_learned
     monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
         "checkpoint", "gitsr/HighwayMerge-v0", trained, None))
     settings = {"default": {}, "no shield": {"cav_safety": "off"}, "no 2c": {"shield_hdv_cut_in": "none"},
-                "denser": {"n_hdvs": 14}}
+                "denser": {"n_hdvs": 14}, "denser, committed": {"n_hdvs": 14, "route_commit": 80.0}}
     jobs = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", settings)
     refs = {(j["setting"], j["policy"]): j["env_kwargs"] for j in jobs if "policy" in j}
-    assert sorted(refs) == sorted((s, r) for s in ("default", "denser") for r in script.REFERENCES)
+    assert sorted(refs) == sorted((s, r) for s in ("default", "denser", "denser, committed") for r in script.REFERENCES)
     assert refs["default", "sumo"] == {"n_hdvs": 10} and refs["denser", "keep"] == {"n_hdvs": 14}
-    trials = [(j["setting"], j["trial"]) for j in jobs if "checkpoint" in j]
-    assert len(trials) == 8 and ("no 2c", "driver-seed1") in trials
+    # traffic and a policy-only layer in one setting: the references get the traffic (route_commit needs a mask
+    # the references do not have, and would be refused)
+    assert refs["denser, committed", "sumo"] == {"n_hdvs": 14}
+    trials = {(j["setting"], j["trial"]): j["env_kwargs"] for j in jobs if "checkpoint" in j}
+    assert len(trials) == 10 and ("no 2c", "driver-seed1") in trials
+    assert trials["denser, committed", "driver-seed0"]["route_commit"] == 80.0
     fewer = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", settings, references=("sumo",))
-    assert sorted(j["setting"] for j in fewer if "policy" in j) == ["default", "denser"]
+    assert sorted(j["setting"] for j in fewer if "policy" in j) == ["default", "denser", "denser, committed"]
 
 
 def test_trials_of_several_experiments_are_one_population_only_if_they_ran_one_configuration(script, tmp_path,
