@@ -2,7 +2,8 @@
 
 The seven representations of the paper's comparison (``recipes/<name>.yaml``: GITSR, MADQN_Transformer,
 MADQN, the scene-grid MADQN and their scene-centric ablations) and ``driver`` (the strong learner's
-network: the GITSR encoders with a dueling head), each recipe's ``model.q_network`` as its recipe builds it.
+network: since v4 MADQN's feature list with a dueling head; v3 had GITSR's encoders), each recipe's
+``model.q_network`` as its recipe builds it.
 
 - ``params``: trainable parameters of the Q-network.
 - ``act_ms``: one greedy forward pass without gradients, eval mode, of a batch of ``B`` observations (one

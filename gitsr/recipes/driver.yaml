@@ -1,6 +1,7 @@
 # driver: one learner recipe for both tasks (issue 17), identical but for data.env_id.
-# gitsr_plus (docs/results.md §4: the GITSR encoders, a dueling double DQN with 3-step returns, prioritized
-# replay, action masking and per-CAV rewards) plus:
+# gitsr_plus (docs/results.md §4: a dueling double DQN with 3-step returns, prioritized replay, action masking and
+# per-CAV rewards), with the paper's MADQN representation (the feature list: each CAV's row next to the whole list,
+# an MLP) in place of GITSR's encoders, plus:
 #   - the joint-action shield (cav_safety: shield, gitsr/envs/shield.py): the CAVs' joint action is made safe
 #     before it runs; its rule 2c counts only the HDVs ahead (shield_hdv_cut_in: ahead: SUMO makes an edge's
 #     lane changes front to back, so an HDV behind sees the CAV's change first);
@@ -14,8 +15,10 @@
 #     (up to 15 / (1 - 0.98) = 750), with the learner's reward_scale 0.1, which keeps the Q-values (and the TD
 #     errors, for the Huber loss) on the scale of a success term of 100 and leaves the optimal policy as it is;
 #   - 1000 training episodes (a third of the paper's 3000).
-# docs/results.md §7.7: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
-# 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 (this) the success term.
+# docs/results.md §7.7-7.9: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
+# 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 the success term; v4 (this)
+# the MADQN feature-list branch instead of GITSR's grid Transformer and graph branches (chosen on the validation
+# range, §7.9). v3 is this file with recipes/gitsr.yaml's branches (what experiments/strong_*.yaml compose).
 #   gitsr fit --config driver                                        # the off-ramp task
 #   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
 # Score it under a task's own reward, with and without the shield:
@@ -38,20 +41,11 @@ model:
         class_path: gitsr.models.DuelingHead
         init_args: {hidden: [256]}
       branches:
-        - class_path: gitsr.models.GridBranch
-          init_args:
-            frame: agent
-            encoder:
-              class_path: gitsr.encoders.SceneTransformer
-              init_args: {embed_dim: 128, depth: 2, heads: 4, head_dim: 32, mlp_ratio: 2.0, dropout: 0.0}
-        - class_path: gitsr.models.GraphBranch
+        - class_path: gitsr.models.FeatureListBranch
           init_args:
             encoder:
-              class_path: gitsr.encoders.GraphEncoder
-              init_args:
-                hidden_dim: 128
-                num_layers: 2
-                conv: torch_geometric.nn.DenseGCNConv
+              class_path: gitsr.encoders.TokenMLP
+              init_args: {hidden_dims: [256], out_dim: 128}
 data:
   env_kwargs: {action_mask: true, route_mask: true, cav_safety: shield, shield_hdv_cut_in: ahead, w_success: 1000.0,
                w_route: 10.0, route_gamma: 0.98}

@@ -331,9 +331,9 @@ def test_a_composed_recipe_is_the_base_with_only_the_taken_keys_of_the_recipe(tm
     from gitsr import recipes
 
     cfg = ExperimentConfig.from_yaml(experiment_file(tmp_path, base="driver", take=[BRANCHES],
-                                                     recipes=["madqn", "gitsr_scenecentric"]))
+                                                     recipes=["gitsr", "gitsr_scenecentric"]))
     driver = yaml.safe_load(Path(recipes.resolve("driver")).read_text())
-    for name in ("madqn", "gitsr_scenecentric"):
+    for name in ("gitsr", "gitsr_scenecentric"):  # branches other than the driver's own (MADQN's)
         composed = yaml.safe_load(cfg.recipe_text(name))
         own = yaml.safe_load(Path(recipes.resolve(name)).read_text())
         assert composed["model"]["q_network"]["init_args"]["branches"] == own["model"]["q_network"]["init_args"][
@@ -342,7 +342,7 @@ def test_a_composed_recipe_is_the_base_with_only_the_taken_keys_of_the_recipe(tm
         # and the data, the training length
         composed["model"]["q_network"]["init_args"]["branches"] = driver["model"]["q_network"]["init_args"]["branches"]
         assert composed == driver
-    assert cfg.recipe_text("madqn").startswith("# composed by experiment x: ")
+    assert cfg.recipe_text("gitsr").startswith("# composed by experiment x: ")
     plain = ExperimentConfig.from_yaml(experiment_file(tmp_path))
     assert plain.recipe_text("madqn") == Path(recipes.resolve("madqn")).read_text()  # no base: the file as it is
 
