@@ -25,8 +25,9 @@ Cell = tuple[int, int, int]  # (CAV type, stretch index, lane row)
 
 
 def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed: int, episodes: int, bin_m: float,
-            env_kwargs: dict[str, Any]) -> dict[Cell, list[float]]:
-    """cell -> [sum of speeds, CAV-steps] over ``episodes`` episodes of seeds ``seed, seed + 1, ...``."""
+            env_kwargs: dict[str, Any]) -> tuple[str, dict[Cell, list[float]]]:
+    """The env's id, and cell -> [sum of speeds, CAV-steps] over ``episodes`` episodes of seeds ``seed, seed + 1,
+    ...``."""
     import torch
 
     torch.set_num_threads(1)
@@ -53,7 +54,7 @@ def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed
                     break
     finally:
         env.close()
-    return cells
+    return env_id, cells
 
 
 def table(learned: dict[Cell, list[float]], sumo: dict[Cell, list[float]], bin_m: float) -> str:
@@ -86,13 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1 or not np.isfinite(args.bin) or args.bin <= 0:
         raise SystemExit("--episodes must be at least 1 and --bin a positive number of metres")
     from gitsr.envs.config import reference_env_kwargs
-    from gitsr.evaluation import resolve_policy
 
     kwargs = {"w_success": 0.0, "w_route": 0.0, **args.env_kwargs}
-    env_id = resolve_policy(None, args.checkpoint, None, kwargs)[1]
-    learned = profile(None, args.checkpoint, None, args.seed, args.episodes, args.bin, kwargs)
+    env_id, learned = profile(None, args.checkpoint, None, args.seed, args.episodes, args.bin, kwargs)
     # SUMO's driver on the task with the same traffic: the given arguments, less what only a learned policy reads
-    sumo = profile("sumo", None, env_id, args.seed, args.episodes, args.bin, reference_env_kwargs(kwargs))
+    _, sumo = profile("sumo", None, env_id, args.seed, args.episodes, args.bin, reference_env_kwargs(kwargs))
     print(f"{args.checkpoint} on {env_id}, seeds {args.seed}-{args.seed + args.episodes - 1}\n")
     print(table(learned, sumo, args.bin))
     return 0

@@ -27,6 +27,7 @@ def test_bad_arguments_are_refused_before_anything_runs(argv):
 def test_keep_lane_drives_its_depart_speed_in_every_cell_of_a_real_episode():
     """SUMO: ``keep`` holds each CAV's lane and its depart speed (10 m/s), so every cell reads 10, in the lane rows
     the CAVs departed in, along the whole road."""
-    cells = load_script("speed_profile").profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {})
-    assert cells and all(steps > 0 and total == pytest.approx(10.0 * steps) for total, steps in cells.values())
+    env_id, cells = load_script("speed_profile").profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {})
+    assert env_id == "gitsr/HighwayOffRamp-v0" and cells
+    assert all(steps > 0 and total == pytest.approx(10.0 * steps) for total, steps in cells.values())
     assert len({stretch for _, stretch, _ in cells}) >= 3  # the CAVs drove past several stretches
