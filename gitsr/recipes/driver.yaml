@@ -21,9 +21,10 @@
 # range, §7.9). v3 is this file with recipes/gitsr.yaml's branches (what experiments/strong_*.yaml compose).
 #   gitsr fit --config driver                                        # the off-ramp task
 #   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
-# Score it under a task's own reward, with and without the shield:
-#   gitsr evaluate --checkpoint ... --env-kwargs '{"w_success": 0, "w_route": 0}'
-#   gitsr evaluate --checkpoint ... --env-kwargs '{"w_success": 0, "w_route": 0, "cav_safety": "off"}'
+# Score it under a task's own reward, as chosen on validation (§7.9: with route_commit 80 m, a policy-only layer it
+# trains without), and without the shield:
+#   gitsr evaluate --checkpoint ... --env-kwargs '{"w_success": 0, "w_route": 0, "route_commit": 80}'
+#   gitsr evaluate --checkpoint ... --env-kwargs '{"w_success": 0, "w_route": 0, "route_commit": 80, "cav_safety": "off"}'
 trainer:
   max_epochs: 1000
   logger:
