@@ -199,8 +199,7 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
         if kwargs and set(kwargs) <= set(NOT_FOR_REFERENCES):
             continue  # the learned system's own (its shield, what it observes): the references' "default" row stands
         # a setting that changes the traffic and the learned system at once: the references take the traffic only
-        ref_kwargs = {**traffic, **{k: v for k, v in env_kwargs.items()
-                                    if k not in TASK_REWARD and k not in NOT_FOR_REFERENCES}}
+        ref_kwargs = {**traffic, **{k: v for k, v in env_kwargs.items() if k not in NOT_FOR_REFERENCES}}
         for ref in references:
             jobs.append({"policy": ref, "env_id": env_id, "env_kwargs": ref_kwargs, "seed": seed, "episodes": episodes,
                          "setting": setting, "trial": ref, "output": str(output / f"{slug(setting)}--{ref}.json")})
