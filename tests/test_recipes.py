@@ -207,6 +207,12 @@ def _flatten(node, prefix=""):
                                "data.env_kwargs.action_mask": (True, None)}),
     ("gitsr_plus_no_success", {"data.env_kwargs.w_success": (100.0, None)}),
     ("gitsr_plus_no_per_cav", {"data.per_cav_reward": (True, False)}),
+    ("gitsr_plus_no_nstep", {"data.n_step": (3, 1)}),
+    ("gitsr_plus_no_per", {"data.prioritized": (True, False), "data.beta_steps": (30000, None)}),
+    ("gitsr_plus_no_double", {"model.double_dqn": (True, False)}),
+    ("gitsr_plus_no_dueling", {"model.q_network.init_args.head.class_path": ("gitsr.models.DuelingHead", None),
+                               "model.q_network.init_args.head.init_args.hidden": ([256], None),
+                               "model.q_network.init_args.head_hidden": (None, [256])}),
 ])
 def test_each_ablation_is_gitsr_plus_minus_one_component(variant, differs):
     import yaml
