@@ -14,7 +14,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-__all__ = ["GridBranch", "GraphBranch", "FeatureListBranch", "VectorBranch"]
+__all__ = ["GridBranch", "GraphBranch", "FeatureListBranch", "NearestFeatureBranch", "VectorBranch"]
 
 
 def _check_width(encoder: nn.Module, width: int, what: str) -> None:
@@ -106,6 +106,60 @@ class FeatureListBranch(nn.Module):
         tokens = torch.cat([x[:, :C], x.reshape(B, 1, V * F).expand(B, C, V * F)], dim=-1)
         _check_width(self.encoder, tokens.shape[-1], "FeatureListBranch")
         return self.encoder(tokens, mask)
+
+
+class NearestFeatureBranch(nn.Module):
+    """A feature list of fixed width under any vehicle count: each CAV's own row of N next to the rows of its
+    ``k`` nearest other vehicles, nearest first.
+
+    MADQN's :class:`FeatureListBranch` flattens the whole matrix N, so its width is fixed by the number of
+    vehicles it was trained with. Here, as in HighwayEnv's kinematics observation (the ``vehicles_count``
+    closest, relative to the ego), each CAV sees the ``k`` other present vehicles with the smallest
+    longitudinal distance ``|X_j - X_i|`` (ties: the lower slot first), their ``X`` column made relative
+    (``X_j - X_i``) and a presence flag after each row. Slots with no such vehicle are zero rows with flag 0,
+    so the width does not change when the traffic is lighter or denser than in training.
+
+    Args:
+        encoder: a token encoder (e.g. :class:`~gitsr.encoders.TokenMLP`) with
+            ``in_dim = F + k * (F + 1)`` (153 by default on the off-ramp task: 10 features).
+        k: neighbours per CAV (default ``13``: every other vehicle of the default 14).
+
+    Shapes:
+        - **input:** ``obs["features"]`` ``(B, V, F)``, ``obs["vehicle_mask"]`` ``(B, V)``,
+          ``obs["agent_mask"]`` ``(B, C)``, the CAVs in the first ``C`` slots
+        - **output:** ``(B, C, out_dim)``
+    """
+
+    obs_keys = ("features", "vehicle_mask", "agent_mask")
+
+    def __init__(self, encoder: nn.Module, k: int = 13) -> None:
+        super().__init__()
+        if k < 1:
+            raise ValueError(f"k must be at least 1, got {k}")
+        self.encoder, self.k = encoder, k
+        self.out_dim = encoder.out_dim
+
+    def tokens(self, obs: dict[str, Tensor]) -> Tensor:
+        x, present = obs["features"], obs["vehicle_mask"].bool()
+        B, V, F = x.shape
+        C = obs["agent_mask"].shape[1]
+        dx = x[:, None, :, 0] - x[:, :C, None, 0]  # (B, C, V): X_j - X_i
+        others = present[:, None, :] & ~torch.eye(C, V, dtype=torch.bool, device=x.device)
+        dist = torch.where(others, dx.abs(), torch.full_like(dx, float("inf")))
+        n = min(self.k, V)
+        order = torch.sort(dist, dim=-1, stable=True).indices[..., :n]  # (B, C, n)
+        rows = x[:, None].expand(B, C, V, F).gather(2, order.unsqueeze(-1).expand(B, C, n, F)).clone()
+        rows[..., 0] = dx.gather(2, order)
+        flag = others.gather(2, order).unsqueeze(-1).to(x.dtype)
+        near = torch.cat([rows * flag, flag], dim=-1)  # (B, C, n, F + 1)
+        if n < self.k:  # fewer vehicle slots than k: the rest are empty
+            near = torch.cat([near, near.new_zeros(B, C, self.k - n, F + 1)], dim=2)
+        return torch.cat([x[:, :C], near.flatten(2)], dim=-1)
+
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
+        tokens = self.tokens(obs)
+        _check_width(self.encoder, tokens.shape[-1], f"NearestFeatureBranch(k={self.k})")
+        return self.encoder(tokens, obs["agent_mask"])
 
 
 class VectorBranch(nn.Module):

@@ -5,7 +5,7 @@ import torch
 from torch_geometric.nn import DenseGCNConv
 
 from gitsr.encoders import GraphEncoder, SceneTransformer, TokenMLP
-from gitsr.models import FeatureListBranch, GraphBranch, GridBranch, QNetwork
+from gitsr.models import FeatureListBranch, GraphBranch, GridBranch, NearestFeatureBranch, QNetwork
 from gitsr.testing import obs_batch, permute_cavs
 
 
@@ -80,6 +80,48 @@ def test_feature_list_branch():
     assert out.shape == (2, 4, 16)
 
 
+def _hand_built():
+    """2 CAV slots, 2 HDV slots (the last absent); features (X, V)."""
+    features = torch.tensor([[[0.5, 0.1], [0.3, 0.2], [0.55, 0.3], [0.0, 0.0]]])
+    return {"features": features, "vehicle_mask": torch.tensor([[1, 1, 1, 0]], dtype=torch.int8),
+            "agent_mask": torch.tensor([[1, 1]], dtype=torch.int8)}
+
+
+def test_nearest_feature_branch_tokens_by_hand():
+    tokens = NearestFeatureBranch(TokenMLP(), k=2).tokens(_hand_built())
+    expected = torch.tensor([[[0.5, 0.1, 0.05, 0.3, 1.0, -0.2, 0.2, 1.0],    # CAV 0: the HDV (0.05 ahead), CAV 1
+                              [0.3, 0.2, 0.2, 0.1, 1.0, 0.25, 0.3, 1.0]]])   # CAV 1: CAV 0, then the HDV
+    torch.testing.assert_close(tokens, expected)
+
+
+def test_nearest_feature_branch_pads_missing_neighbours():
+    tokens = NearestFeatureBranch(TokenMLP(), k=5).tokens(_hand_built())
+    assert tokens.shape == (1, 2, 2 + 5 * 3)
+    neighbours = tokens[0, :, 2:].reshape(2, 5, 3)
+    assert neighbours[:, :2, 2].eq(1).all()             # the two other present vehicles, flagged
+    assert neighbours[:, 2:].abs().sum() == 0            # self, the absent slot and the padding: empty
+
+
+def test_nearest_feature_branch_width_does_not_depend_on_the_vehicle_count():
+    """Absent slots added, and HDV slots shuffled, leave every CAV's tokens as they were."""
+    obs = obs_batch(3, seed=2)
+    branch = NearestFeatureBranch(TokenMLP(None, out_dim=8), k=6)
+    base = branch.tokens(obs)
+    more = dict(obs)
+    more["features"] = torch.cat([obs["features"], torch.zeros(3, 5, 10)], dim=1)
+    more["vehicle_mask"] = torch.cat([obs["vehicle_mask"], torch.zeros(3, 5, dtype=obs["vehicle_mask"].dtype)], dim=1)
+    torch.testing.assert_close(branch.tokens(more), base)
+    perm = torch.cat([torch.arange(4), 4 + torch.randperm(10, generator=torch.Generator().manual_seed(0))])
+    shuffled = dict(obs, features=obs["features"][:, perm], vehicle_mask=obs["vehicle_mask"][:, perm])
+    torch.testing.assert_close(branch.tokens(shuffled), base)
+    out = branch(more)
+    assert out.shape == (3, 4, 8) and out[obs["agent_mask"] == 0].abs().sum() == 0
+    with pytest.raises(ValueError, match="in_dim: 76"):
+        NearestFeatureBranch(TokenMLP(150), k=6)(obs)
+    with pytest.raises(ValueError, match="k must be"):
+        NearestFeatureBranch(TokenMLP(), k=0)
+
+
 def test_deepcopy_and_state_dict_round_trip():
     net, obs = gitsr_net(), obs_batch(2)
     torch.testing.assert_close(copy.deepcopy(net)(obs), net(obs))
@@ -150,3 +192,34 @@ def test_vector_branch_embeds_a_per_cav_key_and_names_a_missing_one():
         branch({"agent_mask": obs["agent_mask"]})
     with pytest.raises(ValueError, match="in_dim: 3"):
         VectorBranch(TokenMLP(in_dim=2, out_dim=4))({"route": torch.rand(1, 5, 3), "agent_mask": obs["agent_mask"][:1]})
+
+
+@pytest.mark.parametrize("branch", ["nearest", "list"])
+def test_a_network_built_on_one_traffic_runs_on_denser_traffic_only_with_the_nearest_list(branch, tmp_path):
+    """Real env observations: built (the lazy first layer sized) on 10 HDVs, then given 16 and 4."""
+    import gymnasium as gym
+    import numpy as np
+
+    make = NearestFeatureBranch if branch == "nearest" else FeatureListBranch
+    torch.manual_seed(0)
+    net = QNetwork([make(TokenMLP(None, out_dim=16))], head_hidden=[16]).eval()
+
+    def first_obs(n_hdvs):
+        env = gym.make("gitsr/HighwayOffRamp-v0", n_hdvs=n_hdvs, network_cache=str(tmp_path))
+        try:
+            obs, _ = env.reset(seed=0)
+            for _ in range(30):  # vehicles depart over the first seconds
+                obs, *_ = env.step(np.zeros(4, np.int64))
+            return {k: torch.as_tensor(v).unsqueeze(0) for k, v in obs.items()}
+        finally:
+            env.close()
+
+    with torch.no_grad():
+        assert net(first_obs(10)).shape == (1, 4, 9)
+        for n_hdvs in (16, 4):
+            obs = first_obs(n_hdvs)
+            if branch == "nearest":
+                assert net(obs).isfinite().all()
+            else:
+                with pytest.raises(ValueError, match="TokenMLP"):
+                    net(obs)
