@@ -14,7 +14,7 @@ from gitsr.envs.actions import KEEP
 from gitsr.envs.config import POLICY_ONLY
 from gitsr.evaluation import METRICS
 
-__all__ = ["write_report", "load_trials", "moving_average", "ABLATION_PAIRS"]
+__all__ = ["write_report", "load_trials", "statistics_tables", "moving_average", "ABLATION_PAIRS"]
 
 LABELS = {"success_rate": "success rate", "collisions": "collisions / episode", "mean_speed": "mean CAV speed (m/s)",
           "return": "return"}
@@ -264,7 +264,7 @@ def _episode_matrix(seeds: list[dict], metric: str) -> np.ndarray | None:
     return np.asarray(rows, np.float64)
 
 
-def _statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
+def statistics_tables(methods: dict[str, list[dict]], comparisons=None) -> str:
     """Per method: the mean over seeds with its 95% bootstrap CI, and the IQM over every seed x episode result
     with its 95% two-way bootstrap CI (:func:`~gitsr.experiments.stats.stratified_bootstrap_ci`: seeds and
     evaluation episodes both resampled). Per compared pair and metric (together, the claims table): Welch's p over
@@ -402,7 +402,7 @@ def write_report(folder: str | Path, out: str | Path | None = None, window: int 
     note = (f"\nMethods: mean ± std over seeds of each trained policy's greedy evaluation "
             f"({exp.get('eval_episodes', '?')} episodes from seed {exp.get('eval_seed', '?')}, held out from training). "
             "References: mean ± std over the same episodes.\n")
-    stats_md = _statistics_tables(methods, comparisons)
+    stats_md = statistics_tables(methods, comparisons)
     (out / "results.md").write_text("\n".join(md) + "\n" + note + "\n" + stats_md)
     figures = ["fig6_training.png", "fig7_speed.png", "fig3_grid.png"]
     _curves_figure(methods, ("return", "success_rate", "collisions"), out / "fig6_training.png", window,

@@ -43,14 +43,14 @@ def test_probability_of_improvement():
 
 
 def test_the_report_marks_a_real_difference_and_not_a_tie():
-    from gitsr.experiments.report import _statistics_tables
+    from gitsr.experiments.report import statistics_tables
 
     def method(success, collisions, n_seeds=3, n_episodes=10):
         return [{"seed": k, "eval": {"success_rate": success + 0.01 * k, "collisions": collisions, "return": 100.0},
                  "episodes": {"success_rate": [success] * n_episodes, "collisions": [collisions] * n_episodes,
                               "return": [100.0] * n_episodes}} for k in range(n_seeds)]
 
-    table = _statistics_tables({"good": method(0.9, 0.1), "bad": method(0.2, 2.0), "same": method(0.2, 2.0)},
+    table = statistics_tables({"good": method(0.9, 0.1), "bad": method(0.2, 2.0), "same": method(0.2, 2.0)},
                                comparisons=[("good", "bad"), ("same", "bad")])
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in table.splitlines() if " vs " in line}
     assert rows[("good vs bad", "success rate")].rstrip().endswith("| 1.00 | * |")
@@ -61,7 +61,7 @@ def test_the_report_marks_a_real_difference_and_not_a_tie():
 
 
 def test_the_report_compares_speed_when_the_trials_have_it():
-    from gitsr.experiments.report import _statistics_tables
+    from gitsr.experiments.report import statistics_tables
 
     def method(speed):
         return [{"seed": k, "eval": {"success_rate": 0.5, "collisions": 1.0, "mean_speed": speed + 0.1 * k,
@@ -69,7 +69,7 @@ def test_the_report_compares_speed_when_the_trials_have_it():
                  "episodes": {"success_rate": [0.5] * 5, "collisions": [1.0] * 5, "mean_speed": [speed + 0.1 * k] * 5,
                               "return": [100.0] * 5}} for k in range(3)]
 
-    table = _statistics_tables({"fast": method(20.0), "slow": method(10.0)}, comparisons=[("fast", "slow")])
+    table = statistics_tables({"fast": method(20.0), "slow": method(10.0)}, comparisons=[("fast", "slow")])
     row = next(line for line in table.splitlines() if line.startswith("| fast vs slow | mean CAV speed"))
     assert row.endswith("| 1.00 | * |")  # every fast result beats every slow one, and significantly
 
@@ -134,14 +134,14 @@ def test_the_seed_x_episode_bootstrap_keeps_the_spread_between_seeds():
 def test_the_report_marks_only_what_survives_holm():
     """Two pairs that differ a little (raw p just below 0.05) and one that differs a lot: over the table's tests only
     the large difference stays significant after Holm."""
-    from gitsr.experiments.report import _statistics_tables
+    from gitsr.experiments.report import statistics_tables
 
     def method(values):
         return [{"seed": k, "eval": {"success_rate": v, "collisions": 0.0, "return": 1.0},
                  "episodes": {"success_rate": [v] * 4, "collisions": [0.0] * 4, "return": [1.0] * 4}}
                 for k, v in enumerate(values)]
 
-    table = _statistics_tables({"base": method([0.50, 0.52, 0.54, 0.56]), "near": method([0.5475, 0.5675, 0.5875, 0.6075]),
+    table = statistics_tables({"base": method([0.50, 0.52, 0.54, 0.56]), "near": method([0.5475, 0.5675, 0.5875, 0.6075]),
                                 "far": method([0.90, 0.91, 0.92, 0.93])}, comparisons=[("near", "base"), ("far", "base")])
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): [c.strip() for c in line.split("|")[1:-1]]
             for line in table.splitlines() if " vs " in line}
@@ -153,13 +153,13 @@ def test_the_report_marks_only_what_survives_holm():
 
 
 def test_a_p_that_is_not_a_number_is_shown_and_left_out_of_the_family():
-    from gitsr.experiments.report import _statistics_tables
+    from gitsr.experiments.report import statistics_tables
 
     def method(values):
         return [{"seed": k, "eval": {"success_rate": v, "collisions": 0.0, "return": 1.0},
                  "episodes": {"success_rate": [v], "collisions": [0.0], "return": [1.0]}} for k, v in enumerate(values)]
 
-    table = _statistics_tables({"a": method([0.5, float("nan"), 0.7]), "b": method([0.1, 0.2, 0.3])},
+    table = statistics_tables({"a": method([0.5, float("nan"), 0.7]), "b": method([0.1, 0.2, 0.3])},
                                comparisons=[("a", "b")])
     row = next(line for line in table.splitlines() if line.startswith("| a vs b | success rate"))
     assert "| nan | n/a |" in row
