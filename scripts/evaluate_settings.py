@@ -190,6 +190,9 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
     if len(set(names)) != len(names):
         raise SystemExit(f"settings {list(settings)} give the same file name twice ({names}): rename one")
     jobs = []
+    # the references' row of the checkpoint's own traffic: the "default" setting's ({}), or where there is none,
+    # the first setting that changes the learned system only
+    base_row = next((s for s, kw in settings.items() if not kw), None)
     for setting, kwargs in settings.items():
         env_kwargs = {**TASK_REWARD, **kwargs}
         for t in trials:
@@ -197,7 +200,9 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
                          "episodes": episodes, "setting": setting, "trial": t.name,
                          "output": str(output / f"{slug(setting)}--{t.name}.json")})
         if kwargs and set(kwargs) <= set(NOT_FOR_REFERENCES):
-            continue  # the learned system's own (its shield, what it observes): the references' "default" row stands
+            if base_row is not None:
+                continue  # the learned system's own (its shield, what it observes): the references' base row stands
+            base_row = setting
         # a setting that changes the traffic and the learned system at once: the references take the traffic only
         ref_kwargs = {**traffic, **{k: v for k, v in env_kwargs.items() if k not in NOT_FOR_REFERENCES}}
         for ref in references:

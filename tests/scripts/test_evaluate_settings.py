@@ -186,6 +186,12 @@ def test_the_references_run_where_the_traffic_changes_not_where_only_the_learned
     assert trials["denser, committed", "driver-seed0"]["route_commit"] == 80.0
     fewer = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", settings, references=("sumo",))
     assert sorted(j["setting"] for j in fewer if "policy" in j) == ["default", "denser", "denser, committed"]
+    # no "default" setting: the first that changes the learned system only carries the references of its traffic
+    only_policy = {"committed": {"route_commit": 80.0}, "committed, no shield": {"route_commit": 80.0, "cav_safety": "off"}}
+    refs = {(j["setting"], j["policy"]): j["env_kwargs"]
+            for j in script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", only_policy) if "policy" in j}
+    assert sorted(refs) == sorted(("committed", r) for r in script.REFERENCES)
+    assert refs["committed", "sumo"] == {"n_hdvs": 10}
 
 
 def test_trials_of_several_experiments_are_one_population_only_if_they_ran_one_configuration(script, tmp_path,
