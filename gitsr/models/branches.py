@@ -148,7 +148,7 @@ class NearestFeatureBranch(nn.Module):
         dist = torch.where(others, dx.abs(), torch.full_like(dx, float("inf")))
         n = min(self.k, V)
         order = torch.sort(dist, dim=-1, stable=True).indices[..., :n]  # (B, C, n)
-        rows = x[:, None].expand(B, C, V, F).gather(2, order.unsqueeze(-1).expand(B, C, n, F)).clone()
+        rows = x[:, None].expand(B, C, V, F).gather(2, order.unsqueeze(-1).expand(B, C, n, F))  # a new tensor
         rows[..., 0] = dx.gather(2, order)
         flag = others.gather(2, order).unsqueeze(-1).to(x.dtype)
         near = torch.cat([rows * flag, flag], dim=-1)  # (B, C, n, F + 1)

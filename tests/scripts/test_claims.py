@@ -35,7 +35,7 @@ def test_the_table_has_the_seeds_means_and_holm_over_every_test(claims, tmp_path
     assert "seeds per method: good 3, bad 3, same 3" in out and "from seed 7000" in out
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): [c.strip() for c in line.split("|")[3:-1]]
             for line in out.splitlines() if " vs " in line}
-    # every pair (3), every metric (4); collisions are 0 everywhere: Welch's p is NaN and left out of the family
+    # every pair (3), every metric (4); collisions are 0 everywhere, and Welch's p of 1 stays in the family
     assert len(rows) == 12
     # the family, in the table's order: the pairs as the methods are given, then the metrics
     def metrics(means):
