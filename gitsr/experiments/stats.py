@@ -65,13 +65,20 @@ def holm(pvalues: Sequence[float]) -> np.ndarray:
     return adjusted
 
 
+_ROUNDING = 1e-9  # relative: far above float64 rounding (1e-16), far below any spread of seeds' means
+
+
 def _hedges_g(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Hedges' g of the last axis of ``x`` against ``y`` (broadcast over the leading axes)."""
     nx, ny = x.shape[-1], y.shape[-1]
     pooled = np.sqrt(((nx - 1) * x.var(-1, ddof=1) + (ny - 1) * y.var(-1, ddof=1)) / (nx + ny - 2))
     diff = x.mean(-1) - y.mean(-1)
+    # Three copies of 0.1 have a variance of 2e-34, not 0 (the mean rounds): spreads and differences below
+    # rounding at the values' scale are zero, or a constant pair's g comes out as 3e15 instead of inf.
+    tiny = _ROUNDING * np.maximum(np.abs(x).max(-1), np.abs(y).max(-1))
+    spread, differs = pooled > tiny, np.abs(diff) > tiny
     with np.errstate(divide="ignore", invalid="ignore"):
-        d = np.where(pooled > 0, diff / np.where(pooled > 0, pooled, 1.0), np.where(diff == 0, 0.0, np.sign(diff) * np.inf))
+        d = np.where(spread, diff / np.where(spread, pooled, 1.0), np.where(differs, np.sign(diff) * np.inf, 0.0))
     return d * (1.0 - 3.0 / (4.0 * (nx + ny) - 9.0))  # the small-sample correction
 
 

@@ -107,6 +107,17 @@ def test_hedges_g_matches_the_formula_and_its_ci_covers_it():
         hedges_g([1.0], [1.0, 2.0])
 
 
+def test_hedges_g_of_constant_samples_does_not_divide_by_rounding_noise():
+    # np.var([0.1] * 3) is 2e-34, not 0: dividing by it gave a g of -3e15 for two constant samples
+    assert np.var([0.1] * 3) > 0
+    assert hedges_g([0.1] * 3, [0.2] * 3) == -np.inf and hedges_g([0.2] * 3, [0.1] * 3) == np.inf
+    assert hedges_g([0.1] * 3, [0.3 / 3] * 3) == 0.0  # equal up to rounding
+    # three seeds a side: about 1 resample in 81 is constant on both sides; every end is +-inf or a real size
+    for a, b in (([0.01, 0.02, 0.02], [0.1, 0.1, 0.11]), ([0.1, 0.1, 0.2], [0.2, 0.3, 0.3])):
+        for end in hedges_g_ci(a, b, n_resamples=20_000):
+            assert np.isinf(end) or abs(end) < 1e3
+
+
 def test_the_seed_x_episode_bootstrap_keeps_the_spread_between_seeds():
     # every seed scores the same on each episode: only the episodes vary
     same = np.tile([0.0, 1.0, 0.5, 1.0], (3, 1))
