@@ -5,6 +5,7 @@
 # scene-centric pairs and the scene-representation ablation are compared here, each pair at one budget; the three
 # main methods at the full budget are experiments/strong_offramp.yaml.
 #   gitsr experiment --config experiments/strong_third_offramp.yaml && gitsr report runs/experiments/strong_third_offramp
+# Ran: all 35 trials, 2026-12-20 00:07-01:48 (docs/results.md §8.6; the first piece a copy with 6 recipes, seeds 0-2).
 name: strong_third_offramp
 base: driver
 take: [model.q_network.init_args.branches]
