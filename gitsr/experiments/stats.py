@@ -30,6 +30,14 @@ def iqm(values: Sequence[float]) -> float:
     return float(trim_mean(np.asarray(values, np.float64), 0.25))
 
 
+_ROUNDING = 1e-9  # relative: far above float64 rounding (1e-16), far below any spread of seeds' means
+
+
+def _tiny(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """What counts as zero for a spread or a difference of ``x`` and ``y`` (last axis): rounding at their scale."""
+    return _ROUNDING * np.maximum(np.abs(x).max(-1), np.abs(y).max(-1))
+
+
 def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
     """Welch's two-sided t-test of equal means: ``(t, p)``; ``p`` is 1 where both samples are constant and equal."""
     from scipy.stats import ttest_ind
@@ -39,8 +47,9 @@ def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
         raise ValueError("Welch's test needs at least 2 values on each side")
     if len(x) == len(y) and np.array_equal(np.sort(x), np.sort(y)):
         return 0.0, 1.0  # the same values: nothing to tell apart (scipy would lose precision here)
-    if np.ptp(x) == 0 and np.ptp(y) == 0:  # each constant (std can round to a tiny non-zero)
-        return (0.0, 1.0) if x[0] == y[0] else (float(np.sign(x[0] - y[0]) * np.inf), 0.0)
+    tiny = _tiny(x, y)
+    if np.ptp(x) <= tiny and np.ptp(y) <= tiny:  # each constant (std can round to a tiny non-zero)
+        return (0.0, 1.0) if abs(x[0] - y[0]) <= tiny else (float(np.sign(x[0] - y[0]) * np.inf), 0.0)
     t, p = ttest_ind(x, y, equal_var=False)
     return float(t), float(p)
 
@@ -65,9 +74,6 @@ def holm(pvalues: Sequence[float]) -> np.ndarray:
     return adjusted
 
 
-_ROUNDING = 1e-9  # relative: far above float64 rounding (1e-16), far below any spread of seeds' means
-
-
 def _hedges_g(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Hedges' g of the last axis of ``x`` against ``y`` (broadcast over the leading axes)."""
     nx, ny = x.shape[-1], y.shape[-1]
@@ -75,7 +81,7 @@ def _hedges_g(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     diff = x.mean(-1) - y.mean(-1)
     # Three copies of 0.1 have a variance of 2e-34, not 0 (the mean rounds): spreads and differences below
     # rounding at the values' scale are zero, or a constant pair's g comes out as 3e15 instead of inf.
-    tiny = _ROUNDING * np.maximum(np.abs(x).max(-1), np.abs(y).max(-1))
+    tiny = _tiny(x, y)
     spread, differs = pooled > tiny, np.abs(diff) > tiny
     with np.errstate(divide="ignore", invalid="ignore"):
         d = np.where(spread, diff / np.where(spread, pooled, 1.0), np.where(differs, np.sign(diff) * np.inf, 0.0))

@@ -112,6 +112,7 @@ def test_hedges_g_of_constant_samples_does_not_divide_by_rounding_noise():
     assert np.var([0.1] * 3) > 0
     assert hedges_g([0.1] * 3, [0.2] * 3) == -np.inf and hedges_g([0.2] * 3, [0.1] * 3) == np.inf
     assert hedges_g([0.1] * 3, [0.3 / 3] * 3) == 0.0  # equal up to rounding
+    assert welch([0.1] * 3, [0.3 / 3] * 3) == (0.0, 1.0) and welch([0.1] * 3, [0.2] * 3) == (-np.inf, 0.0)
     # three seeds a side: about 1 resample in 81 is constant on both sides; every end is +-inf or a real size
     for a, b in (([0.01, 0.02, 0.02], [0.1, 0.1, 0.11]), ([0.1, 0.1, 0.2], [0.2, 0.3, 0.3])):
         for end in hedges_g_ci(a, b, n_resamples=20_000):
