@@ -222,10 +222,12 @@ def test_a_trial_of_a_killed_node_finishes_on_another_resumed(cluster):
     resume = cluster.home / "runs" / "long" / "trials" / "madqn-seed0" / "resume"
     try:
         deadline = time.time() + 300
-        while not (resume / "last.ckpt").is_file():  # the first checkpoint came home
+        # meta.json is written after last.ckpt (a sync's last write): waiting on last.ckpt raced the sync
+        while not (resume / "meta.json").is_file():  # the first checkpoint came home, whole
             assert driver.poll() is None, driver.communicate()
             assert time.time() < deadline, "no resume checkpoint in 300 s"
             time.sleep(0.5)
+        assert (resume / "last.ckpt").is_file()
         first = json.loads((resume / "meta.json").read_text())["node"]
         running = [w for w in cluster.workers if w.poll() is None and any(
             "gitsr.cli" in " ".join(_cmdline(p)) for p in psutil.Process(w.pid).children(recursive=True))]
