@@ -51,6 +51,8 @@ OWNED_SUMO_OPTIONS = frozenset({
 CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512), "shield": (0, 0)}
 #: the shield's rule 2c: which HDVs two lanes over may change into a CAV's target lane (``shield_hdv_cut_in``)
 HDV_CUT_IN = ("all", "ahead", "none")
+#: the action mask's rule 3 (``follower_gap``): the braking rule, or the followers' IDM secure gap
+FOLLOWER_GAPS = ("brake", "idm")
 #: env arguments only a learned policy reads: its action mask (and the route mask, which is part of it) and its
 #: route input. The reference policies (random, keep lane, SUMO's driver) read neither.
 POLICY_ONLY = ("action_mask", "route_observation", "route_mask", "route_commit")
@@ -65,10 +67,13 @@ def reference_env_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
 
 def without_shield_rule(kwargs: Mapping[str, Any]) -> dict[str, Any]:
     """``kwargs`` without ``shield_hdv_cut_in`` where they do not turn the shield on: a rule of the shield, which
-    a configuration refuses without it."""
+    a configuration refuses without it; and without ``follower_gap`` where neither the shield nor the action mask
+    is on (a rule of theirs)."""
     out = dict(kwargs)
     if out.get("cav_safety") != "shield":
         out.pop("shield_hdv_cut_in", None)
+        if not out.get("action_mask"):
+            out.pop("follower_gap", None)
     return out
 
 
@@ -133,6 +138,12 @@ class TaskConfig:
             front to back, so an HDV behind sees the CAV's change before it decides its own) or ``"none"`` (a
             change is judged against its target lane and the other CAVs only). Only with
             ``cav_safety="shield"``: another value is refused otherwise.
+        follower_gap: the gap the action mask (and so the shield, whose rule 2a it is) asks of a follower in a
+            lane change's target lane (:mod:`gitsr.envs.masking`, rule 3): ``"brake"`` (default: the follower
+            reacts within 1 s and brakes at 4.5 m/s² even if the CAV brakes to a stop) or ``"idm"`` (the
+            followers' own IDM secure gap, which SUMO's lane changer asks for its own drivers: less behind a CAV
+            faster than its follower). Only with ``action_mask=True`` or ``cav_safety="shield"``: another value
+            is refused otherwise.
         action_mask: add the key ``action_mask`` ``(n_cavs, 9)`` int8 to the observation: 1 where
             an action is allowed now (lane changes that exist and into gaps that are safe, by the
             rule and numbers of :mod:`gitsr.envs.masking`; keep lane and decelerate always is).
@@ -195,6 +206,7 @@ class TaskConfig:
     cav_control: str = choice("agent", ("agent", "sumo"))
     cav_safety: str = choice("off", tuple(CAV_SAFETY_MODES))
     shield_hdv_cut_in: str = choice("all", HDV_CUT_IN)
+    follower_gap: str = choice("brake", FOLLOWER_GAPS)
     action_mask: bool = choice(False, (False, True))
     route_observation: bool = choice(False, (False, True))
     route_mask: bool = choice(False, (False, True))
@@ -243,6 +255,10 @@ class TaskConfig:
         if self.shield_hdv_cut_in != "all" and self.cav_safety != "shield":
             raise ValueError(f"shield_hdv_cut_in={self.shield_hdv_cut_in!r} is a rule of the shield: it needs "
                              f"cav_safety='shield', got cav_safety={self.cav_safety!r}")
+        if self.follower_gap != "brake" and not (self.action_mask or self.cav_safety == "shield"):
+            raise ValueError(f"follower_gap={self.follower_gap!r} is a rule of the action mask and the shield: it "
+                             f"needs action_mask=True or cav_safety='shield', got action_mask={self.action_mask!r}, "
+                             f"cav_safety={self.cav_safety!r}")
         if self.route_mask and not self.action_mask:
             raise ValueError("route_mask=True masks lane changes in the observation's action_mask: it needs "
                              "action_mask=True")

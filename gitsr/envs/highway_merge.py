@@ -201,8 +201,8 @@ class HighwayMergeEnv(SumoTask):
     ``ramp_length=100``, ``v_max=25``, ``step_length=0.5``, ``hdv_depart_speed=5``, ``cav_depart_speed=10``,
     ``depart_window=10``, ``accel=3``, ``decel=3``, ``perception_range=50``, ``grid_cells=51``,
     ``w_speed=3``, ``w_collision=9``, ``w_merge=5``, ``max_episode_steps=200``, ``cav_control``,
-    ``cav_safety``, ``shield_hdv_cut_in``, ``action_mask``, ``route_observation``, ``route_mask``, ``route_commit``,
-    ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend``;
+    ``cav_safety``, ``shield_hdv_cut_in``, ``follower_gap``, ``action_mask``, ``route_observation``, ``route_mask``,
+    ``route_commit``, ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend``;
     checked as a whole first, as in the off-ramp task (``MergeConfig.numbers()``).
     """
 

@@ -99,22 +99,22 @@ class HighwayOffRampEnv(SumoTask):
 
     **Arguments** are the fields of :class:`~gitsr.envs.config.OffRampConfig` (those every task has in
     :class:`~gitsr.envs.config.TaskConfig`), given as keywords or as a configuration
-    (``HighwayOffRampEnv(OffRampConfig(n_hdvs=6))``): ``n_cavs=4``, ``n_hdvs=10``, ``cav_exits`` (default the CAVs
-    split evenly over the exits in order, ``(1, 1, 2, 2)``), ``road_length=400``, ``n_lanes=3``, ``exits=(250, 370)``,
+    (``HighwayOffRampEnv(OffRampConfig(n_hdvs=6))``): ``n_cavs=4``, ``n_hdvs=10``, ``cav_exits`` (default the CAVs split
+    evenly over the exits in order, ``(1, 1, 2, 2)``), ``road_length=400``, ``n_lanes=3``, ``exits=(250, 370)``,
     ``v_max=25``, ``step_length=0.5``, ``hdv_depart_speed=5``, ``cav_depart_speed=10``, ``depart_window=10``,
     ``accel=3``, ``decel=3``, ``perception_range=50``, ``grid_cells=51``, ``intention_length=50``, ``w_speed=3``,
     ``w_collision=9``, ``w_intention=15``, ``w_success=0``, ``max_episode_steps=200``, ``cav_control="agent"``,
-    ``cav_safety="off"``, ``shield_hdv_cut_in="all"``, ``action_mask=False``, ``route_observation=False``,
-    ``route_mask=False``, ``route_commit=0``, ``network_cache``, ``sumo_args``, ``render_mode``, ``sumo_backend="auto"``. The
-    configuration is checked as a whole first, before a road is built or SUMO started: every numeric field (finite, an
-    integer where a count, in its range; ``OffRampConfig.numbers()``), the choices, the relations; a ``ValueError``
-    names the field, and an unknown field is refused with the known ones named. ``cav_control="sumo"``: SUMO drives
-    the CAVs along their exit routes with its own models and actions are ignored (the SUMO-native reference policy).
-    ``cav_safety``: ``"off"`` (the paper's setting), ``"sumo"`` (SUMO's safety rules bound the commands) or
-    ``"shield"`` (the joint action made safe first; ``info["executed_action"]`` and ``info["shield_replaced"]``); a
-    collision-free task is a different task: report which setting a figure belongs to. ``render_mode="rgb_array"``:
-    :meth:`render` returns a top-down frame of the road (HDVs green, CAVs coloured by their exit, collisions marked).
-    """
+    ``cav_safety="off"``, ``shield_hdv_cut_in="all"``, ``follower_gap="brake"``, ``action_mask=False``,
+    ``route_observation=False``, ``route_mask=False``, ``route_commit=0``, ``network_cache``, ``sumo_args``,
+    ``render_mode``, ``sumo_backend="auto"``. The configuration is checked as a whole first, before a road is built or
+    SUMO started: every numeric field (finite, an integer where a count, in its range; ``OffRampConfig.numbers()``), the
+    choices, the relations; a ``ValueError`` names the field, and an unknown field is refused with the known ones named.
+    ``cav_control="sumo"``: SUMO drives the CAVs along their exit routes with its own models and actions are ignored (the
+    SUMO-native reference policy). ``cav_safety``: ``"off"`` (the paper's setting), ``"sumo"`` (SUMO's safety rules bound
+    the commands) or ``"shield"`` (the joint action made safe first; ``info["executed_action"]`` and
+    ``info["shield_replaced"]``); a collision-free task is a different task: report which setting a figure belongs to.
+    ``render_mode="rgb_array"``: :meth:`render` returns a top-down frame of the road (HDVs green, CAVs coloured by their
+    exit, collisions marked). """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
     Config = OffRampConfig

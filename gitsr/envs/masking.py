@@ -17,10 +17,17 @@ other vehicle is assumed to keep its speed over the step. The action is *not* al
    ``g' >= MIN_GAP + v' * dt + max(v'^2 - v_lead^2, 0) / (2 * decel)``: room to react for one
    step, then to brake at the CAV's own ``decel`` to the leader's speed;
 3. **for a lane change, a follower in the target lane would be too close**: the gap ``g'`` from
-   each vehicle behind in that lane must satisfy
-   ``g' >= MIN_GAP + v_follow * FOLLOWER_REACTION + max(v_follow^2 - v'^2, 0) / (2 * FOLLOWER_DECEL)``,
-   which lets a follower react within ``FOLLOWER_REACTION`` s and brake at SUMO's comfortable
-   deceleration of the vehicle types (4.5 m/s²).
+   each vehicle behind in that lane must satisfy, by ``follower_gap``:
+
+   - ``"brake"`` (the default): ``g' >= MIN_GAP + v_follow * FOLLOWER_REACTION + max(v_follow^2 - v'^2, 0) /
+     (2 * FOLLOWER_DECEL)``, which lets a follower react within ``FOLLOWER_REACTION`` s and brake at SUMO's
+     comfortable deceleration of the vehicle types (4.5 m/s²) even if the CAV then brakes to a stop;
+   - ``"idm"``: ``g' >= minGap + max(0, v_follow * tau + v_follow * (v_follow - v') / (2 * sqrt(accel_f *
+     decel_f)))``, the secure gap of the followers' own car-following model (IDM; the vehicle types' ``minGap``
+     2.5 m, ``tau`` 1 s, ``accel`` 2.6 and ``decel`` 4.5 m/s²), which SUMO's lane changer asks of the follower
+     for its own drivers (``MSCFModel_IDM::getSecureGap``). It asks less behind a CAV faster than its follower:
+     SUMO's driver makes about half of its off-ramp lane changes into gaps the ``"brake"`` rule refuses
+     (``scripts/gap_acceptance.py``).
 
 A vehicle beside the CAV (overlapping it along the road) in the target lane makes every change
 into that lane unsafe. *Keep lane and decelerate* is always allowed, so every CAV has at least
@@ -32,17 +39,20 @@ from __future__ import annotations
 import numpy as np
 
 from gitsr.envs.actions import LAT_KEEP, LAT_LEFT, LAT_RIGHT, LON_DECELERATE, N_ACTIONS
+from gitsr.envs.config import FOLLOWER_GAPS
+from gitsr.envs.network import MIN_GAP as VTYPE_MIN_GAP
+from gitsr.envs.network import VTYPE_ACCEL, VTYPE_DECEL, VTYPE_TAU
 from gitsr.envs.observation import VehicleState, _compiled
 
-__all__ = ["MIN_GAP", "FOLLOWER_REACTION", "FOLLOWER_DECEL", "action_mask"]
+__all__ = ["MIN_GAP", "FOLLOWER_REACTION", "FOLLOWER_DECEL", "FOLLOWER_GAPS", "action_mask"]
 
 MIN_GAP = 2.0  #: m, bumper to bumper, kept after the step to leader and follower
 FOLLOWER_REACTION = 1.0  #: s, a follower's reaction time before it brakes
-FOLLOWER_DECEL = 4.5  #: m/s², a follower's braking (the ``decel`` of gitsr's SUMO vehicle types)
+FOLLOWER_DECEL = VTYPE_DECEL  #: m/s², a follower's braking (the ``decel`` of gitsr's SUMO vehicle types)
 
 
 def action_mask(state: VehicleState, n_cavs: int, can_change: np.ndarray, step_length: float, accel: float,
-                decel: float, v_max: float) -> np.ndarray:
+                decel: float, v_max: float, follower_gap: str = "brake") -> np.ndarray:
     """The allowed actions of every CAV.
 
     Args:
@@ -52,19 +62,23 @@ def action_mask(state: VehicleState, n_cavs: int, can_change: np.ndarray, step_l
             to a lane the env would change to (rule 1; ``keep`` is always ``True``).
         step_length: ``dt`` in s. accel, decel: the CAVs' speed change per second of the
             accelerate and decelerate actions (m/s²). v_max: the speed limit (m/s).
+        follower_gap: rule 3's gap behind a lane change, ``"brake"`` (default) or ``"idm"`` (see the module).
 
     Returns:
         ``(n_cavs, 9)`` int8, 1 where the action ``3 * lat + lon`` is allowed.
     """
+    if follower_gap not in FOLLOWER_GAPS:
+        raise ValueError(f"follower_gap must be one of {list(FOLLOWER_GAPS)}, got {follower_gap!r}")
     # one compiled pass (numba, as the observation): the rule on 4-element NumPy arrays cost about 100 us a step
     return _mask_kernel(state.present, state.x, state.v, state.lane, state.length, n_cavs,
                         np.ascontiguousarray(can_change, np.bool_), float(step_length), float(accel), float(decel),
-                        float(v_max), MIN_GAP, FOLLOWER_REACTION, FOLLOWER_DECEL)
+                        float(v_max), MIN_GAP, FOLLOWER_REACTION, FOLLOWER_DECEL, follower_gap == "idm",
+                        VTYPE_MIN_GAP, VTYPE_TAU, 2.0 * np.sqrt(VTYPE_ACCEL * VTYPE_DECEL))
 
 
 @_compiled
 def _mask_kernel(present, x, v, lane, length, n_cavs, can_change, dt, accel, decel, v_max, min_gap, reaction,
-                 follower_decel):
+                 follower_decel, idm, idm_min_gap, idm_tau, idm_two_sqrt_ab):
     mask = np.ones((n_cavs, N_ACTIONS), np.int8)
     n_veh = present.shape[0]
     dv = np.array([accel * dt, 0.0, -decel * dt])  # by lon: accelerate, maintain, decelerate
@@ -97,8 +111,13 @@ def _mask_kernel(present, x, v, lane, length, n_cavs, can_change, dt, accel, dec
                 elif lat != LAT_KEEP:  # a follower in the target lane
                     for lon in range(3):
                         gap = (x[i] - length[i] + moved[lon]) - (x[j] + v[j] * dt)
-                        brake = max(v[j] ** 2 - v_new[lon] ** 2, 0.0) / (2.0 * follower_decel)
-                        if not gap >= min_gap + v[j] * reaction + brake:
+                        if idm:  # MSCFModel_IDM::getSecureGap, behind the follower's minGap
+                            need = idm_min_gap + max(v[j] * idm_tau + v[j] * (v[j] - v_new[lon]) / idm_two_sqrt_ab,
+                                                     0.0)
+                        else:
+                            need = (min_gap + v[j] * reaction
+                                    + max(v[j] ** 2 - v_new[lon] ** 2, 0.0) / (2.0 * follower_decel))
+                        if not gap >= need:
                             ok[lon] = False
             for lon in range(3):
                 mask[i, 3 * lat + lon] = 1 if ok[lon] else 0

@@ -22,6 +22,9 @@ __all__ = ["RoadNetwork", "build_network", "cached_network", "default_cache_root
 _TOLERANCE = 0.01  # metres between a diverge and its nominal exit position
 VEHICLE_LENGTH = 5.0  #: m, every vehicle type's length
 MIN_GAP = 2.5  #: m, every vehicle type's standstill gap to its leader (SUMO's minGap)
+VTYPE_ACCEL = 2.6  #: m/s², every vehicle type's acceleration (its SUMO models' ``accel``)
+VTYPE_DECEL = 4.5  #: m/s², every vehicle type's comfortable deceleration (``decel``)
+VTYPE_TAU = 1.0  #: s, every vehicle type's desired time headway (``tau``, SUMO's default)
 
 
 @dataclass(frozen=True)
@@ -214,8 +217,8 @@ def build_network(
 
 def write_vtypes(path: str | os.PathLike, v_max: float, cav_exits: int) -> None:
     """Write the vehicle types: HDVs (IDM + LC2013) and one CAV type per exit."""
-    common = (f'length="{VEHICLE_LENGTH:g}" minGap="{MIN_GAP:g}" accel="2.6" decel="4.5" emergencyDecel="9" '
-              f'maxSpeed="{v_max}"')
+    common = (f'length="{VEHICLE_LENGTH:g}" minGap="{MIN_GAP:g}" accel="{VTYPE_ACCEL:g}" decel="{VTYPE_DECEL:g}" '
+              f'emergencyDecel="9" tau="{VTYPE_TAU:g}" maxSpeed="{v_max}"')
     colours = ["1,0.85,0", "0.1,0.4,1", "1,0.3,0.8", "0.6,0.2,1"]
     rows = [f'<vType id="hdv" carFollowModel="IDM" laneChangeModel="LC2013" {common} color="0,0.7,0"/>']
     rows += [

@@ -100,7 +100,7 @@ def pair_safe(x_a: float, v_a: float, len_a: float, x_b: float, v_b: float, len_
 
 def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, step_length: float, accel: float,
            decel: float, v_max: float, *, mask: np.ndarray | None = None,
-           hdv_cut_in: str = "all") -> tuple[np.ndarray, np.ndarray]:
+           hdv_cut_in: str = "all", follower_gap: str = "brake") -> tuple[np.ndarray, np.ndarray]:
     """The joint action to execute: ``actions`` with every unsafe action replaced (see the module docstring).
 
     Args:
@@ -116,6 +116,8 @@ def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, st
             otherwise.
         hdv_cut_in: rule 2c's HDVs two lanes over: ``"all"`` (default), ``"ahead"`` (those whose front is
             ahead of the CAV's after the step) or ``"none"``.
+        follower_gap: rule 2a's mask, where it is computed here: its follower rule (``"brake"``, default, or
+            ``"idm"``; :func:`~gitsr.envs.masking.action_mask`). A ``mask`` given is used as it is.
 
     Returns:
         ``(executed, replaced)``: ``(n_cavs,)`` int64, the actions to execute, and ``(n_cavs,)`` bool,
@@ -133,7 +135,7 @@ def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, st
     if order.size == 0:
         return executed, np.zeros(n_cavs, bool)
     if mask is None:
-        mask = action_mask(state, n_cavs, can_change, step_length, accel, decel, v_max)
+        mask = action_mask(state, n_cavs, can_change, step_length, accel, decel, v_max, follower_gap)
     dt = step_length
     dv = (accel * dt, 0.0, -decel * dt)
     keep_decel = compose(LAT_KEEP, LON_DECELERATE)

@@ -420,7 +420,8 @@ class SumoTask(gym.Env):
                 if mask is not None:  # as action_mask's rule 1 for this can_change
                     mask[i, [compose(lat, lon) for lat in (LAT_LEFT, LAT_RIGHT) for lon in range(N_LON)]] = 0
         return shield(self._state, self.n_cavs, action, can_change, self.step_length, self.config.accel, self.config.decel,
-                      self.network.v_max, mask=mask, hdv_cut_in=self.config.shield_hdv_cut_in)
+                      self.network.v_max, mask=mask, hdv_cut_in=self.config.shield_hdv_cut_in,
+                      follower_gap=self.config.follower_gap)
 
     def _observe(self) -> dict[str, np.ndarray]:
         obs = self.observation(self._state)
@@ -449,7 +450,7 @@ class SumoTask(gym.Env):
         lane changes that exist, gaps that are safe; keep lane and decelerate is always allowed)."""
         cfg = self.config
         mask = action_mask(self._state, self.n_cavs, self._can_change(), self.step_length, cfg.accel, cfg.decel,
-                           self.network.v_max)
+                           self.network.v_max, cfg.follower_gap)
         if cfg.route_mask:
             self._mask_route(mask)
         if cfg.route_commit > 0:

@@ -58,7 +58,7 @@ def reference_observation(state: VehicleState, geo: SceneGeometry) -> dict:
 
 
 def reference_action_mask(state: VehicleState, n_cavs: int, can_change: np.ndarray, step_length: float, accel: float,
-                decel: float, v_max: float) -> np.ndarray:
+                decel: float, v_max: float, follower_gap: str = "brake") -> np.ndarray:
     """The allowed actions of every CAV, by the rule of :mod:`gitsr.envs.masking` in NumPy (the kernel's first form).
 
     Args:
@@ -68,6 +68,8 @@ def reference_action_mask(state: VehicleState, n_cavs: int, can_change: np.ndarr
             to a lane the env would change to (rule 1; ``keep`` is always ``True``).
         step_length: ``dt`` in s. accel, decel: the CAVs' speed change per second of the
             accelerate and decelerate actions (m/s²). v_max: the speed limit (m/s).
+        follower_gap: rule 3, ``"brake"`` or ``"idm"`` (the vehicle types' IDM: minGap 2.5 m, tau 1 s, accel 2.6
+            and decel 4.5 m/s², written out here from the module's docstring).
 
     Returns:
         ``(n_cavs, 9)`` int8, 1 where the action ``3 * lat + lon`` is allowed.
@@ -102,8 +104,13 @@ def reference_action_mask(state: VehicleState, n_cavs: int, can_change: np.ndarr
                 ok &= np.all(gap >= MIN_GAP + v_new[None, :] * dt + brake, axis=0)
             if lat != LAT_KEEP and behind.any():
                 gap = (x - length + moved)[None, :] - (xs[behind] + vs[behind] * dt)[:, None]
-                brake = np.maximum(vs[behind, None] ** 2 - v_new[None, :] ** 2, 0.0) / (2.0 * FOLLOWER_DECEL)
-                ok &= np.all(gap >= MIN_GAP + vs[behind, None] * FOLLOWER_REACTION + brake, axis=0)
+                vf = vs[behind, None]
+                if follower_gap == "idm":
+                    need = 2.5 + np.maximum(vf * 1.0 + vf * (vf - v_new[None, :]) / (2.0 * np.sqrt(2.6 * 4.5)), 0.0)
+                else:
+                    brake = np.maximum(vf ** 2 - v_new[None, :] ** 2, 0.0) / (2.0 * FOLLOWER_DECEL)
+                    need = MIN_GAP + vf * FOLLOWER_REACTION + brake
+                ok &= np.all(gap >= need, axis=0)
             row[:] = ok
         mask[i, compose(LAT_KEEP, LON_DECELERATE)] = 1
     return mask

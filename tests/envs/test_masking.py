@@ -121,8 +121,56 @@ def test_check_env_with_the_mask():
         env.close()
 
 
+def test_the_idm_follower_rule_hand_computed():
+    # a follower in lane 2 at 15 m/s behind a CAV at 20 m/s in lane 1. IDM's secure gap behind its minGap of 2.5 m:
+    # 15 * 1 + 15 * (15 - v') / (2 * sqrt(2.6 * 4.5)), at most the braking rule's 2 + 15 * 1 = 17 m here (v' > 15)
+    def required(v_new):
+        return 2.5 + max(15.0 + 15.0 * (15.0 - v_new) / (2 * np.sqrt(2.6 * 4.5)), 0.0)
+
+    def x_f_at(v_new, gap):  # the follower's x where the gap after the step is ``gap``
+        return 100.0 - 5.0 + (20.0 + v_new) / 2 * DT - 15.0 * DT - gap
+
+    v_keep = 20.0
+    assert required(v_keep) < MIN_GAP + 15.0 * FOLLOWER_REACTION  # idm asks less behind a faster CAV
+    x_f = x_f_at(v_keep, required(v_keep) + 0.01)  # maintaining just fits; braking does not
+    s = scene((100.0, 20.0, 1), (x_f, 15.0, 2))
+    idm = action_mask(s, 1, np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX, "idm").reshape(3, 3)
+    assert idm[L_].tolist() == [1, 1, 0]
+    assert mask_of(s)[0, L_].tolist() == [0, 0, 0]  # the braking rule refuses every change into that gap
+    s = scene((100.0, 20.0, 1), (x_f + 0.02, 15.0, 2))  # 0.02 m closer: maintaining does not fit either
+    idm = action_mask(s, 1, np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX, "idm").reshape(3, 3)
+    assert idm[L_].tolist() == [1, 0, 0]
+    with pytest.raises(ValueError, match="follower_gap must be one of \\['brake', 'idm'\\], got 'krauss'"):
+        action_mask(s, 1, np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX, "krauss")
+
+
+def test_follower_gap_needs_the_mask_or_the_shield_and_reaches_both(make_env):
+    with pytest.raises(ValueError, match="follower_gap='idm' is a rule of the action mask and the shield: it needs"):
+        gym.make(gitsr.ENV_ID, follower_gap="idm")
+    with pytest.raises(ValueError, match="follower_gap must be one of \\['brake', 'idm'\\], got 'IDM'"):
+        gym.make(gitsr.ENV_ID, action_mask=True, follower_gap="IDM")
+    from gitsr.envs.config import reference_env_kwargs
+
+    # a reference policy reads no mask: without the shield the rule goes with it; with the shield it stays
+    assert reference_env_kwargs({"action_mask": True, "follower_gap": "idm"}) == {}
+    assert reference_env_kwargs({"cav_safety": "shield", "follower_gap": "idm"}) == {"cav_safety": "shield",
+                                                                                      "follower_gap": "idm"}
+    env = make_env(action_mask=True, cav_safety="shield", follower_gap="idm")
+    env.reset(seed=0)
+    task = env.unwrapped
+    differed = 0
+    for _ in range(30):
+        obs, *_ = env.step(np.full(task.n_cavs, compose(K_, KEEPV)))
+        args = (task._state, task.n_cavs, task._can_change(), task.step_length, task.config.accel,
+                task.config.decel, task.network.v_max)
+        np.testing.assert_array_equal(obs["action_mask"], action_mask(*args, "idm"))
+        differed += int((action_mask(*args, "brake") != obs["action_mask"]).any())
+    assert differed, "in 30 steps of traffic the two rules never differed: the test saw nothing"
+
+
+@pytest.mark.parametrize("follower_gap", ["brake", "idm"])
 @pytest.mark.parametrize("seed", range(40))
-def test_the_kernel_matches_the_numpy_statement_of_the_rule(seed):
+def test_the_kernel_matches_the_numpy_statement_of_the_rule(seed, follower_gap):
     """Dense random scenes, positions and speeds on coarse grids so that gaps meet the bounds exactly too."""
     from gitsr.envs.observation import VehicleState
     from tests.envs.reference import reference_action_mask
@@ -137,5 +185,5 @@ def test_the_kernel_matches_the_numpy_statement_of_the_rule(seed):
     s.length[:] = 5.0
     can_change = rng.random((n_cavs, 3)) < 0.8
     can_change[:, 1] = True
-    args = (s, n_cavs, can_change, 0.5, 3.0, 3.0, 25.0)
+    args = (s, n_cavs, can_change, 0.5, 3.0, 3.0, 25.0, follower_gap)
     np.testing.assert_array_equal(action_mask(*args), reference_action_mask(*args))

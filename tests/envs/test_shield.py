@@ -114,6 +114,17 @@ def test_without_rule_2c_the_target_lane_still_blocks_a_change():
         shield(s, 1, np.array([0]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX, hdv_cut_in=True)
 
 
+def test_the_shield_judges_a_change_by_the_follower_rule_it_is_given():
+    # a follower at 15 m/s 15 m behind (after the step) a CAV at 20 m/s: IDM's secure gap is 2.5 + 15 - 15 * 5 /
+    # (2 * sqrt(2.6 * 4.5)) = 12.7 m, the braking rule's 2 + 15 = 17 m
+    x_f = 100.0 - 5.0 + 20.0 * DT - 15.0 * DT - 15.0
+    s = scene((100.0, 20.0, 1), (x_f, 15.0, 2))
+    left = compose(L_, KEEPV)
+    kept, _ = shield(s, 1, np.array([left]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX, follower_gap="idm")
+    refused, _ = shield(s, 1, np.array([left]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX)
+    assert kept.tolist() == [left] and refused.tolist() != [left]
+
+
 def test_fallback_order():
     assert fallback_order(compose(L_, ACC)) == [compose(L_, ACC), compose(L_, KEEPV), compose(L_, DEC),
                                                 compose(K_, ACC), compose(K_, KEEPV), compose(K_, DEC)]
