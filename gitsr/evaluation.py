@@ -137,10 +137,11 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
         check_env_args(trained_on, {} if env_kwargs is None else env_kwargs)
         given = dict(env_kwargs or {})
         env_kwargs = {**dict(data.get("env_kwargs") or {}), **given}
-        if "shield_hdv_cut_in" not in given:  # the policy without its shield: the checkpoint's rule of it goes too
-            from gitsr.envs.config import without_shield_rule
+        from gitsr.envs.config import without_shield_rule
 
-            env_kwargs = without_shield_rule(env_kwargs)
+        # the policy without its shield (or mask): the checkpoint's rules of them go too; those given are kept
+        env_kwargs = {**without_shield_rule(env_kwargs),
+                      **{k: given[k] for k in ("shield_hdv_cut_in", "follower_gap") if k in given}}
         _check_network_fits(checkpoint, module, trained_on, env_kwargs)
         return ResolvedPolicy(f"checkpoint:{checkpoint}", trained_on, env_kwargs,
                               lambda n_cavs, seed: GreedyPolicy(module))

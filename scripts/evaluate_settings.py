@@ -53,7 +53,7 @@ STATUS = {0: "never departed", 1: "still driving at truncation", 3: "collided", 
 ABSENT = 5
 #: the checkpoint's env arguments the references do not take: the learned system's own (what it observes, its
 #: safety layer, its training reward) and where files go; what is left (the traffic) is the references' task too
-NOT_FOR_REFERENCES = (*POLICY_ONLY, "cav_safety", "shield_hdv_cut_in", "w_success", "w_route", "route_gamma",
+NOT_FOR_REFERENCES = (*POLICY_ONLY, "cav_safety", "shield_hdv_cut_in", "follower_gap", "w_success", "w_route", "route_gamma",
                       "route_horizon", "network_cache", "render_mode", "sumo_backend")
 
 

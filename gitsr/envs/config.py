@@ -60,8 +60,9 @@ POLICY_ONLY = ("action_mask", "route_observation", "route_mask", "route_commit")
 
 def reference_env_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
     """The env arguments a reference policy is evaluated with, on the task a learned policy is evaluated on with
-    ``kwargs``: those but :data:`POLICY_ONLY`, and ``shield_hdv_cut_in`` (a rule of the shield) where they do not
-    turn the shield on. What is left (the traffic, the reward, a safety setting given) is the references' task."""
+    ``kwargs``: those but :data:`POLICY_ONLY`, and ``shield_hdv_cut_in`` and ``follower_gap`` (rules of the shield)
+    where they do not turn the shield on. What is left (the traffic, the reward, a safety setting given) is the
+    references' task."""
     return without_shield_rule({k: v for k, v in kwargs.items() if k not in POLICY_ONLY})
 
 

@@ -25,7 +25,9 @@ other vehicle is assumed to keep its speed over the step. The action is *not* al
    - ``"idm"``: ``g' >= minGap + max(0, v_follow * tau + v_follow * (v_follow - v') / (2 * sqrt(accel_f *
      decel_f)))``, the secure gap of the followers' own car-following model (IDM; the vehicle types' ``minGap``
      2.5 m, ``tau`` 1 s, ``accel`` 2.6 and ``decel`` 4.5 m/s²), which SUMO's lane changer asks of the follower
-     for its own drivers (``MSCFModel_IDM::getSecureGap``). It asks less behind a CAV faster than its follower:
+     for its own drivers (``MSCFModel_IDM::getSecureGap``). Against the braking rule it asks less where the CAV
+     is faster than its follower by more than ``3.4 / v_follow`` m/s, or slower but above about
+     ``0.32 * v_follow``; more at nearly equal speeds (0.5 m, the larger minGap) and behind a much slower CAV.
      SUMO's driver makes about half of its off-ramp lane changes into gaps the ``"brake"`` rule refuses
      (``scripts/gap_acceptance.py``).
 

@@ -28,8 +28,9 @@ COMPARED = ("success_rate", "collisions", "mean_speed", "return")
 # env arguments that change what a policy observes (or, under the shield, which of its actions run), where files
 # go or how SUMO is reached, not the task it is scored on: an ablation without action masks (action_mask) is
 # evaluated on the same task as its full recipe, a recipe that observes the route (route_observation) or masks by
-# it (route_mask) on the same task as one that does not, and so is one whose shield judges rule 2c otherwise
-NOT_THE_TASK = (*POLICY_ONLY, "shield_hdv_cut_in", "network_cache", "render_mode", "sumo_backend")
+# it (route_mask) on the same task as one that does not, and so is one whose shield judges rule 2c otherwise or
+# whose mask judges a follower's gap otherwise (follower_gap)
+NOT_THE_TASK = (*POLICY_ONLY, "shield_hdv_cut_in", "follower_gap", "network_cache", "render_mode", "sumo_backend")
 
 
 def _damaged(path: Path, why: str) -> ValueError:

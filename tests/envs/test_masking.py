@@ -123,7 +123,7 @@ def test_check_env_with_the_mask():
 
 def test_the_idm_follower_rule_hand_computed():
     # a follower in lane 2 at 15 m/s behind a CAV at 20 m/s in lane 1. IDM's secure gap behind its minGap of 2.5 m:
-    # 15 * 1 + 15 * (15 - v') / (2 * sqrt(2.6 * 4.5)), at most the braking rule's 2 + 15 * 1 = 17 m here (v' > 15)
+    # 15 * 1 + 15 * (15 - v') / (2 * sqrt(2.6 * 4.5)): 6.5 m at v' = 20, where the braking rule asks 2 + 15 = 17 m
     def required(v_new):
         return 2.5 + max(15.0 + 15.0 * (15.0 - v_new) / (2 * np.sqrt(2.6 * 4.5)), 0.0)
 

@@ -116,7 +116,7 @@ def test_without_rule_2c_the_target_lane_still_blocks_a_change():
 
 def test_the_shield_judges_a_change_by_the_follower_rule_it_is_given():
     # a follower at 15 m/s 15 m behind (after the step) a CAV at 20 m/s: IDM's secure gap is 2.5 + 15 - 15 * 5 /
-    # (2 * sqrt(2.6 * 4.5)) = 12.7 m, the braking rule's 2 + 15 = 17 m
+    # (2 * sqrt(2.6 * 4.5)) = 6.5 m, the braking rule's 2 + 15 = 17 m
     x_f = 100.0 - 5.0 + 20.0 * DT - 15.0 * DT - 15.0
     s = scene((100.0, 20.0, 1), (x_f, 15.0, 2))
     left = compose(L_, KEEPV)
@@ -236,3 +236,33 @@ def test_the_envs_shield_removes_the_collisions_of_random_allowed_actions(task, 
         env.close()
         collisions[safety] = total
     assert collisions["shield"] == 0 and collisions["off"] > 0, collisions
+
+
+def test_the_envs_shield_without_a_mask_in_the_observation_judges_by_the_env_follower_rule(make_env):
+    """``action_mask=False``: the shield computes its own mask, with the env's ``follower_gap``. Every CAV asks to
+    change lanes each step; what the env executes is the shield's answer under "idm", which some step answers
+    otherwise under "brake"."""
+    env = make_env(cav_safety="shield", follower_gap="idm", n_hdvs=14)
+    task = env.unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    differed = 0
+    for step in range(200):  # keep lane while the traffic departs, then ask for changes
+        if step < 10:
+            action = np.full(task.n_cavs, compose(K_, KEEPV))
+        else:
+            action = rng.choice([compose(lat, lon) for lat in (L_, R_) for lon in (ACC, KEEPV)], task.n_cavs)
+        can_change = task._can_change()
+        for i in np.flatnonzero(can_change[:, L_] | can_change[:, R_]):  # the env's junction rule (task._shield)
+            if task.sumo.vehicle.getLanePosition(task._ids[i]) < task._state.length[i]:
+                can_change[i, [L_, R_]] = False
+        args = (task._state, task.n_cavs, action, can_change, task.step_length, task.config.accel, task.config.decel,
+                task.network.v_max)
+        idm, _ = shield(*args, hdv_cut_in="all", follower_gap="idm")
+        brake, _ = shield(*args, hdv_cut_in="all", follower_gap="brake")
+        _, _, terminated, truncated, info = env.step(action)
+        np.testing.assert_array_equal(info["executed_action"], idm)
+        differed += int((idm != brake).any())
+        if terminated or truncated:
+            break
+    assert differed, "the two rules never answered otherwise: the test saw nothing"

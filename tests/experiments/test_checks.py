@@ -316,7 +316,8 @@ def test_report_with_a_folder_that_differs_only_in_what_the_policy_observes(tmp_
     from gitsr.experiments.report import write_report
 
     folder = fake_experiment(tmp_path, "full", env_kwargs={"action_mask": True, "route_mask": True,
-                                                           "shield_hdv_cut_in": "ahead", "w_success": 0.0})
+                                                           "shield_hdv_cut_in": "ahead", "follower_gap": "idm",
+                                                           "w_success": 0.0})
     other = fake_experiment(tmp_path, "ablation", recipe="gitsr", env_kwargs={"w_success": 0.0})  # no masks
     result = write_report(folder, tmp_path / "out", also=[other])
     assert result["methods"] == ["gitsr", "madqn"]

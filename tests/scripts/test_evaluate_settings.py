@@ -169,7 +169,7 @@ def test_the_references_run_where_the_traffic_changes_not_where_only_the_learned
     for seed in (0, 1):
         (tmp_path / "trials" / f"driver-seed{seed}" / "checkpoints").mkdir(parents=True)
         (tmp_path / "trials" / f"driver-seed{seed}" / "checkpoints" / "last.ckpt").write_text("")
-    trained = {"cav_safety": "shield", "action_mask": True, "w_success": 100.0, "n_hdvs": 10}
+    trained = {"cav_safety": "shield", "action_mask": True, "follower_gap": "idm", "w_success": 100.0, "n_hdvs": 10}
     monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
         "checkpoint", "gitsr/HighwayMerge-v0", trained, None))
     settings = {"default": {}, "no shield": {"cav_safety": "off"}, "no 2c": {"shield_hdv_cut_in": "none"},
@@ -177,6 +177,7 @@ def test_the_references_run_where_the_traffic_changes_not_where_only_the_learned
     jobs = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", settings)
     refs = {(j["setting"], j["policy"]): j["env_kwargs"] for j in jobs if "policy" in j}
     assert sorted(refs) == sorted((s, r) for s in ("default", "denser", "denser, committed") for r in script.REFERENCES)
+    # follower_gap is the mask's and the shield's rule, which the references do not have (an env refuses it alone)
     assert refs["default", "sumo"] == {"n_hdvs": 10} and refs["denser", "keep"] == {"n_hdvs": 14}
     # traffic and a policy-only layer in one setting: the references get the traffic (route_commit needs a mask
     # the references do not have, and would be refused)

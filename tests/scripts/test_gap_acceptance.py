@@ -47,3 +47,5 @@ def test_sumos_changes_are_refused_for_the_follower_less_often_under_the_idm_rul
         return sum(1 for r in records if not r["allowed"] and r.get("follower_gap", 1e9) < r.get("follower_need", -1))
 
     assert by_follower(idm) < by_follower(brake)
+    # the env's mask itself judged by the rule (not only the script's own figure of the need)
+    assert sum(r["allowed"] for r in idm) > sum(r["allowed"] for r in brake)
