@@ -10,6 +10,11 @@ road's start) and its lane row (0 = rightmost: an observation row, not a SUMO la
 mean over the CAV-steps in it; the steps show where the CAVs spend their time. The policies run under the task's
 own reward; ``--env-kwargs`` update the checkpoint's env, and SUMO's driver runs the task with those arguments,
 less what only a learned policy reads (as an experiment's references do). One process, one policy after the other.
+
+``--slow V``: also why the learned policy's CAVs go slowly short of their goal lane. Over its CAV-steps under ``V`` m/s
+with a lane still to cross to the goal lane (the route shaping's ``_route_need``), how often the observation's action
+mask allowed a change toward it (``route_toward``), how often the policy chose one, and how often one ran (after the
+shield). Few allowed: the mask (its gap rules) holds the CAVs back; allowed and not chosen: the policy waits.
 """
 
 from __future__ import annotations
@@ -25,9 +30,10 @@ Cell = tuple[int, int, int]  # (CAV type, stretch index, lane row)
 
 
 def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed: int, episodes: int, bin_m: float,
-            env_kwargs: dict[str, Any]) -> tuple[str, dict[Cell, list[float]]]:
-    """The env's id, and cell -> [sum of speeds, CAV-steps] over ``episodes`` episodes of seeds ``seed, seed + 1,
-    ...``."""
+            env_kwargs: dict[str, Any], slow: float = 0.0) -> tuple[str, dict[Cell, list[float]], dict[str, int]]:
+    """The env's id, cell -> [sum of speeds, CAV-steps] over ``episodes`` episodes of seeds ``seed, seed + 1,
+    ...``, and the slow CAV-steps' counts (``--slow``; zeros where ``slow`` is 0 or the env has no action mask):
+    ``steps``, ``allowed`` (a change toward the goal lane allowed by the mask), ``chosen``, ``executed``."""
     import torch
 
     torch.set_num_threads(1)
@@ -37,13 +43,34 @@ def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed
     _, env_id, kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
     env = make(env_id, **kwargs)
     task = env.unwrapped
+    from gitsr.envs.actions import LAT_KEEP, N_LON, compose, split
+
     cells: dict[Cell, list[float]] = {}
+    waits = {"steps": 0, "allowed": 0, "chosen": 0, "executed": 0}
     act = make_policy(_n_cavs(env), seed)
     try:
         for s in range(seed, seed + episodes):
             obs, _ = env.reset(seed=s)
             while True:
-                obs, _, terminated, truncated, _ = env.step(act(obs))
+                action = np.asarray(act(obs))
+                slow_toward = None
+                if slow > 0 and "action_mask" in obs:
+                    state, n = task._state, task.n_cavs
+                    lanes = np.asarray(task._route_need()[0], np.float64)
+                    waiting = state.present[:n] & (state.v[:n] < slow) & (lanes > 0)
+                    toward = task.route_toward()  # (n, lat)
+                    allowed = np.array([[obs["action_mask"][i, compose(lat, lon)] for lon in range(N_LON)]
+                                        for i in range(n) for lat in range(3)]).reshape(n, 3, N_LON).any(axis=2)
+                    slow_toward = (waiting, toward)
+                    waits["steps"] += int(waiting.sum())
+                    waits["allowed"] += int((waiting & (allowed & toward).any(axis=1)).sum())
+                    chosen = np.array([split(int(a))[0] for a in action])
+                    waits["chosen"] += int((waiting & toward[np.arange(n), chosen] & (chosen != LAT_KEEP)).sum())
+                obs, _, terminated, truncated, info = env.step(action)
+                if slow_toward is not None:
+                    waiting, toward = slow_toward
+                    ran = np.array([split(int(a))[0] for a in info.get("executed_action", action)])
+                    waits["executed"] += int((waiting & toward[np.arange(task.n_cavs), ran] & (ran != LAT_KEEP)).sum())
                 state, n = task._state, task.n_cavs
                 for i in np.flatnonzero(state.present[:n]):
                     cell = (int(state.vtype[i]), int(state.x[i] // bin_m), int(state.lane[i]))
@@ -54,7 +81,7 @@ def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed
                     break
     finally:
         env.close()
-    return env_id, cells
+    return env_id, cells, waits
 
 
 def table(learned: dict[Cell, list[float]], sumo: dict[Cell, list[float]], bin_m: float) -> str:
@@ -76,6 +103,18 @@ def table(learned: dict[Cell, list[float]], sumo: dict[Cell, list[float]], bin_m
     return "\n".join(lines)
 
 
+def slow_line(waits: dict[str, int], slow: float) -> str:
+    """The ``--slow`` counts in a sentence, with their shares of the slow steps."""
+    steps = waits["steps"]
+
+    def share(k: str) -> str:
+        return f"{waits[k]} ({waits[k] / steps:.2f})" if steps else str(waits[k])
+
+    return (f"Learned CAV-steps under {slow:g} m/s with a lane still to cross to the goal lane: {steps}; a change toward "
+            f"it allowed by the mask: {share('allowed')}; chosen by the policy: {share('chosen')}; executed: "
+            f"{share('executed')}.")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoint")
@@ -83,17 +122,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--bin", type=float, default=100.0, help="metres of road per stretch")
     parser.add_argument("--env-kwargs", type=json.loads, default={}, help="a JSON object updating the env")
+    parser.add_argument("--slow", type=float, default=0.0,
+                        help="m/s: also count the learned CAVs' steps under it short of their goal lane (see above)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or not np.isfinite(args.bin) or args.bin <= 0:
         raise SystemExit("--episodes must be at least 1 and --bin a positive number of metres")
+    if not np.isfinite(args.slow) or args.slow < 0:
+        raise SystemExit(f"--slow must be a speed of at least 0 m/s, got {args.slow}")
     from gitsr.envs.config import reference_env_kwargs
 
     kwargs = {"w_success": 0.0, "w_route": 0.0, **args.env_kwargs}
-    env_id, learned = profile(None, args.checkpoint, None, args.seed, args.episodes, args.bin, kwargs)
+    env_id, learned, waits = profile(None, args.checkpoint, None, args.seed, args.episodes, args.bin, kwargs, args.slow)
     # SUMO's driver on the task with the same traffic: the given arguments, less what only a learned policy reads
-    _, sumo = profile("sumo", None, env_id, args.seed, args.episodes, args.bin, reference_env_kwargs(kwargs))
+    _, sumo, _ = profile("sumo", None, env_id, args.seed, args.episodes, args.bin, reference_env_kwargs(kwargs))
     print(f"{args.checkpoint} on {env_id}, seeds {args.seed}-{args.seed + args.episodes - 1}\n")
     print(table(learned, sumo, args.bin))
+    if args.slow > 0:
+        print("\n" + slow_line(waits, args.slow))
     return 0
 
 

@@ -27,7 +27,29 @@ def test_bad_arguments_are_refused_before_anything_runs(argv):
 def test_keep_lane_drives_its_depart_speed_in_every_cell_of_a_real_episode():
     """SUMO: ``keep`` holds each CAV's lane and its depart speed (10 m/s), so every cell reads 10, in the lane rows
     the CAVs departed in, along the whole road."""
-    env_id, cells = load_script("speed_profile").profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {})
+    env_id, cells, waits = load_script("speed_profile").profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {})
+    assert waits == {"steps": 0, "allowed": 0, "chosen": 0, "executed": 0}  # no --slow: nothing counted
     assert env_id == "gitsr/HighwayOffRamp-v0" and cells
     assert all(steps > 0 and total == pytest.approx(10.0 * steps) for total, steps in cells.values())
     assert len({stretch for _, stretch, _ in cells}) >= 3  # the CAVs drove past several stretches
+
+
+def test_slow_counts_the_steps_short_of_the_goal_lane_and_what_the_mask_and_the_policy_made_of_them():
+    """SUMO, keep lane with the mask observed: every CAV drives 10 m/s, so under 11 m/s every CAV-step with a lane
+    still to cross counts; keep lane never chooses a change, and the mask allows one toward the goal lane on some of
+    those steps but not all (traffic in the lane beside)."""
+    module = load_script("speed_profile")
+    _, cells, waits = module.profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 2, 100.0, {"action_mask": True},
+                                     slow=11.0)
+    assert waits["steps"] > 0 and waits["chosen"] == 0 and waits["executed"] == 0
+    assert 0 < waits["allowed"] < waits["steps"]
+    line = module.slow_line(waits, 11.0)
+    assert line.startswith(f"Learned CAV-steps under 11 m/s with a lane still to cross to the goal lane: {waits['steps']}")
+    _, _, none = module.profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {}, slow=11.0)
+    assert none["steps"] == 0  # no mask in the observation: nothing to judge by
+
+
+def test_a_negative_or_nan_slow_is_refused():
+    for bad in ("-1", "nan"):
+        with pytest.raises(SystemExit, match="--slow must be a speed of at least 0 m/s"):
+            load_script("speed_profile").main(["x.ckpt", "--seed", "0", "--slow", bad])
