@@ -1,10 +1,13 @@
 # driver: one learner recipe for both tasks (issue 17), identical but for data.env_id.
 # gitsr_plus (docs/results.md §4: a dueling double DQN with 3-step returns, prioritized replay, action masking and
-# per-CAV rewards), with the paper's MADQN representation (the feature list: each CAV's row next to the whole list,
-# an MLP) in place of GITSR's encoders, plus:
+# per-CAV rewards), with MADQN's representation in its fixed-width form (gitsr.models.NearestFeatureBranch: each
+# CAV's row next to the rows of its 13 nearest vehicles, an MLP; recipes/madqn_nearest.yaml) in place of GITSR's
+# encoders, so that a trained policy runs under any vehicle count, plus:
 #   - the joint-action shield (cav_safety: shield, gitsr/envs/shield.py): the CAVs' joint action is made safe
 #     before it runs; its rule 2c counts only the HDVs ahead (shield_hdv_cut_in: ahead: SUMO makes an edge's
 #     lane changes front to back, so an HDV behind sees the CAV's change first);
+#   - the mask's follower rule as SUMO's lane changer asks it (follower_gap: idm: the followers' IDM secure gap,
+#     gitsr/envs/masking.py), for the mask and the shield;
 #   - the route mask (route_mask: true): near where a CAV must be in its goal lane, no lane change away from it;
 #   - the replay stores the actions the policy chose (data.store_executed: false): the shield is part of the
 #     env, and a refused change is learned as what it does there (docs/results.md §7.3-7.4);
@@ -15,10 +18,11 @@
 #     (up to 15 / (1 - 0.98) = 750), with the learner's reward_scale 0.1, which keeps the Q-values (and the TD
 #     errors, for the Huber loss) on the scale of a success term of 100 and leaves the optimal policy as it is;
 #   - 1000 training episodes (a third of the paper's 3000).
-# docs/results.md §7.7-7.9: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
-# 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 the success term; v4 (this)
-# the MADQN feature-list branch instead of GITSR's grid Transformer and graph branches (chosen on the validation
-# range, §7.9). v3 is this file with recipes/gitsr.yaml's branches (what experiments/strong_*.yaml compose).
+# docs/results.md §7.7-7.11: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
+# 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 the success term; v4 the
+# MADQN feature-list branch instead of GITSR's grid Transformer and graph branches (recipes/driver_v4.yaml, the
+# base of the experiments that ran it); v5 its fixed-width form; v6 (this) v5 with follower_gap: idm, chosen on
+# the validation range (§7.11).
 #   gitsr fit --config driver                                        # the off-ramp task
 #   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
 # Score it under a task's own reward, as chosen on validation (§7.9: with route_commit 80 m, a policy-only layer it
@@ -42,14 +46,15 @@ model:
         class_path: gitsr.models.DuelingHead
         init_args: {hidden: [256]}
       branches:
-        - class_path: gitsr.models.FeatureListBranch
+        - class_path: gitsr.models.NearestFeatureBranch
           init_args:
+            k: 13
             encoder:
               class_path: gitsr.encoders.TokenMLP
               init_args: {hidden_dims: [256], out_dim: 128}
 data:
-  env_kwargs: {action_mask: true, route_mask: true, cav_safety: shield, shield_hdv_cut_in: ahead, w_success: 1000.0,
-               w_route: 10.0, route_gamma: 0.98}
+  env_kwargs: {action_mask: true, route_mask: true, cav_safety: shield, shield_hdv_cut_in: ahead, follower_gap: idm,
+               w_success: 1000.0, w_route: 10.0, route_gamma: 0.98}
   store_executed: false
   per_cav_reward: true
   n_step: 3

@@ -6,8 +6,8 @@
 # resolved configuration, `gitsr fit --print_config` identical), so this experiment trains seeds 2-4 and the report
 # takes the five together (scripts/evaluate_settings.py with both folders). The test range (7000-7099) is
 # evaluated once, afterwards, from the trials' checkpoints.
-# It ran at commit b0e2c85, where recipes/driver.yaml was v3; driver.yaml is v4 since (MADQN's branches, §7.9),
-# so check that commit out to re-run it as it ran (v3 today: base driver, take the branches of recipes/gitsr.yaml).
+# It ran at commit b0e2c85, where recipes/driver.yaml was v3; driver.yaml is v4 since (MADQN's branches, §7.9) and v6 since §7.11,
+# so check that commit out to re-run it as it ran (v3 today: base driver_v4, take the branches of recipes/gitsr.yaml).
 #   gitsr experiment --config experiments/driver3_merge.yaml
 name: driver3_merge
 recipes: [driver]

@@ -7,7 +7,7 @@
 # on this validation range and reports it once on a fresh test range (8000-8099), afterwards, from the checkpoints.
 #   gitsr experiment --config experiments/driver4_merge.yaml
 name: driver4_merge
-base: driver
+base: driver_v4
 take: [model.q_network.init_args.branches]
 recipes: [madqn]
 seeds: [0, 1, 2, 3, 4]

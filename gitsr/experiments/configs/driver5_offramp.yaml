@@ -8,7 +8,7 @@
 # choice is reported once on a test range no run has looked at (9000-9099), from the checkpoints.
 #   gitsr experiment --config experiments/driver5_offramp.yaml
 name: driver5_offramp
-base: driver
+base: driver_v4
 take: [model.q_network.init_args.branches]
 recipes: [madqn_nearest]
 seeds: [0, 1, 2, 3, 4]

@@ -11,7 +11,7 @@
 # range no run has looked at (10000-10099).
 #   gitsr experiment --config experiments/driver6_merge.yaml
 name: driver6_merge
-base: driver
+base: driver_v4
 take: [model.q_network.init_args.branches]
 recipes: [madqn_nearest]
 seeds: [0, 1, 2, 3, 4]

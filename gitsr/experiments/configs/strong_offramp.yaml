@@ -7,7 +7,7 @@
 #   gitsr experiment --config experiments/strong_offramp.yaml && gitsr report runs/experiments/strong_offramp
 # Ran so far (docs/results.md §8.4-8.5, copies of this file with recipes and seeds cut): madqn seeds 0-4 (again as experiments/driver4_offramp.yaml, the same configuration: the same test results), madqn_transformer seeds 0-4 (seed 0 again, its first run's folders lost); gitsr not yet (v3's trials of §7.8 are its configuration).
 name: strong_offramp
-base: driver
+base: driver_v4
 take: [model.q_network.init_args.branches]
 recipes: [gitsr, madqn_transformer, madqn]
 seeds: [0, 1, 2, 3, 4]

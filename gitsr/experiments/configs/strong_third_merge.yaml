@@ -6,7 +6,7 @@
 # main methods at the full budget are experiments/strong_merge.yaml.
 #   gitsr experiment --config experiments/strong_third_merge.yaml && gitsr report runs/experiments/strong_third_merge
 name: strong_third_merge
-base: driver
+base: driver_v4
 take: [model.q_network.init_args.branches]
 recipes: [gitsr, madqn_transformer, madqn, madqn_scene,
           gitsr_scenecentric, madqn_transformer_scenecentric, madqn_scene_scenecentric]

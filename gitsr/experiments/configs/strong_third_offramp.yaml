@@ -7,7 +7,7 @@
 #   gitsr experiment --config experiments/strong_third_offramp.yaml && gitsr report runs/experiments/strong_third_offramp
 # Ran: all 35 trials, 2026-12-20 00:07-01:48 (docs/results.md §8.6; the first piece a copy with 6 recipes, seeds 0-2).
 name: strong_third_offramp
-base: driver
+base: driver_v4
 take: [model.q_network.init_args.branches]
 recipes: [gitsr, madqn_transformer, madqn, madqn_scene,
           gitsr_scenecentric, madqn_transformer_scenecentric, madqn_scene_scenecentric]

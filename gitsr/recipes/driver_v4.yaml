@@ -1,0 +1,63 @@
+# driver_v4: recipes/driver.yaml as it was from docs/results.md §7.9 to §7.11 (v4), kept verbatim as the base of the
+# experiments that ran it (experiments/driver4_*, driver5_*, driver6_*, strong_*): what they compose stays what
+# ran. recipes/driver.yaml is v6 since §7.11. Its comments as they were:
+# driver: one learner recipe for both tasks (issue 17), identical but for data.env_id.
+# gitsr_plus (docs/results.md §4: a dueling double DQN with 3-step returns, prioritized replay, action masking and
+# per-CAV rewards), with the paper's MADQN representation (the feature list: each CAV's row next to the whole list,
+# an MLP) in place of GITSR's encoders, plus:
+#   - the joint-action shield (cav_safety: shield, gitsr/envs/shield.py): the CAVs' joint action is made safe
+#     before it runs; its rule 2c counts only the HDVs ahead (shield_hdv_cut_in: ahead: SUMO makes an edge's
+#     lane changes front to back, so an HDV behind sees the CAV's change first);
+#   - the route mask (route_mask: true): near where a CAV must be in its goal lane, no lane change away from it;
+#   - the replay stores the actions the policy chose (data.store_executed: false): the shield is part of the
+#     env, and a refused change is learned as what it does there (docs/results.md §7.3-7.4);
+#   - potential-based route shaping, w_route 10 with route_gamma = the learner's gamma 0.98 (the optimal
+#     policy is unchanged; docs/results.md §7);
+#   - w_success 1000: every task's success term (off-ramp: took its own ramp; merge: reached the road's end),
+#     large enough that leaving pays more than the off-ramp reward's R_intention pays for waiting before the exit
+#     (up to 15 / (1 - 0.98) = 750), with the learner's reward_scale 0.1, which keeps the Q-values (and the TD
+#     errors, for the Huber loss) on the scale of a success term of 100 and leaves the optimal policy as it is;
+#   - 1000 training episodes (a third of the paper's 3000).
+# docs/results.md §7.7-7.9: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
+# 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 the success term; v4 (this)
+# the MADQN feature-list branch instead of GITSR's grid Transformer and graph branches (chosen on the validation
+# range, §7.9). v3 is this file with recipes/gitsr.yaml's branches (what experiments/strong_*.yaml compose).
+#   gitsr fit --config driver                                        # the off-ramp task
+#   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
+# Score it under a task's own reward, as chosen on validation (§7.9: with route_commit 80 m, a policy-only layer it
+# trains without), and without the shield:
+#   gitsr evaluate --checkpoint ... --env-kwargs '{"w_success": 0, "w_route": 0, "route_commit": 80}'
+#   gitsr evaluate --checkpoint ... --env-kwargs '{"w_success": 0, "w_route": 0, "route_commit": 80, "cav_safety": "off"}'
+trainer:
+  max_epochs: 1000
+  logger:
+    init_args: {name: driver}
+model:
+  gamma: 0.98
+  double_dqn: true
+  action_masking: true
+  reward_scale: 0.1
+  q_network:
+    class_path: gitsr.models.QNetwork
+    init_args:
+      n_actions: 9
+      head:
+        class_path: gitsr.models.DuelingHead
+        init_args: {hidden: [256]}
+      branches:
+        - class_path: gitsr.models.FeatureListBranch
+          init_args:
+            encoder:
+              class_path: gitsr.encoders.TokenMLP
+              init_args: {hidden_dims: [256], out_dim: 128}
+data:
+  env_kwargs: {action_mask: true, route_mask: true, cav_safety: shield, shield_hdv_cut_in: ahead, w_success: 1000.0,
+               w_route: 10.0, route_gamma: 0.98}
+  store_executed: false
+  per_cav_reward: true
+  n_step: 3
+  prioritized: true
+  beta_steps: 30000
+  buffer_size: 100000
+  warmup_steps: 2000
+  epsilon_decay_steps: 6000
