@@ -14,7 +14,10 @@ less what only a learned policy reads (as an experiment's references do). One pr
 ``--slow V``: also why the learned policy's CAVs go slowly short of their goal lane. Over its CAV-steps under ``V`` m/s
 with a lane still to cross to the goal lane (the route shaping's ``_route_need``), how often the observation's action
 mask allowed a change toward it (``route_toward``), how often the policy chose one, and how often one ran (after the
-shield). Few allowed: the mask (its gap rules) holds the CAVs back; allowed and not chosen: the policy waits.
+shield). Few allowed: the mask (its gap rules) holds the CAVs back; allowed and not chosen: the policy waits. And how
+they got slow: of their steps at ``V`` m/s or more with a lane still to cross, on how many the CAV kept its lane and
+braked (as executed), and on how many of those the mask allowed no keep-lane action but braking (a leader too
+close: the braking was forced, not chosen).
 """
 
 from __future__ import annotations
@@ -43,10 +46,10 @@ def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed
     _, env_id, kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
     env = make(env_id, **kwargs)
     task = env.unwrapped
-    from gitsr.envs.actions import LAT_KEEP, N_LON, compose, split
+    from gitsr.envs.actions import LAT_KEEP, LON_ACCELERATE, LON_DECELERATE, LON_MAINTAIN, N_LON, compose, split
 
     cells: dict[Cell, list[float]] = {}
-    waits = {"steps": 0, "allowed": 0, "chosen": 0, "executed": 0}
+    waits = {"steps": 0, "allowed": 0, "chosen": 0, "executed": 0, "fast_steps": 0, "braked": 0, "braked_forced": 0}
     act = make_policy(_n_cavs(env), seed)
     try:
         for s in range(seed, seed + episodes):
@@ -61,16 +64,24 @@ def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed
                     toward = task.route_toward()  # (n, lat)
                     allowed = np.array([[obs["action_mask"][i, compose(lat, lon)] for lon in range(N_LON)]
                                         for i in range(n) for lat in range(3)]).reshape(n, 3, N_LON).any(axis=2)
-                    slow_toward = (waiting, toward)
+                    fast = state.present[:n] & (state.v[:n] >= slow) & (lanes > 0)
+                    keep_up = (obs["action_mask"][:, [compose(LAT_KEEP, LON_ACCELERATE), compose(LAT_KEEP, LON_MAINTAIN)]]
+                               > 0).any(axis=1)  # (n,) keeping the lane without braking is allowed
+                    slow_toward = (waiting, toward, fast, keep_up)
+                    waits["fast_steps"] += int(fast.sum())
                     waits["steps"] += int(waiting.sum())
                     waits["allowed"] += int((waiting & (allowed & toward).any(axis=1)).sum())
                     chosen = np.array([split(int(a))[0] for a in action])
                     waits["chosen"] += int((waiting & toward[np.arange(n), chosen] & (chosen != LAT_KEEP)).sum())
                 obs, _, terminated, truncated, info = env.step(action)
                 if slow_toward is not None:
-                    waiting, toward = slow_toward
-                    ran = np.array([split(int(a))[0] for a in info.get("executed_action", action)])
+                    waiting, toward, fast, keep_up = slow_toward
+                    executed = np.asarray(info.get("executed_action", action))
+                    ran = np.array([split(int(a))[0] for a in executed])
                     waits["executed"] += int((waiting & toward[np.arange(task.n_cavs), ran] & (ran != LAT_KEEP)).sum())
+                    braked = fast & (executed == compose(LAT_KEEP, LON_DECELERATE))
+                    waits["braked"] += int(braked.sum())
+                    waits["braked_forced"] += int((braked & ~keep_up).sum())
                 state, n = task._state, task.n_cavs
                 for i in np.flatnonzero(state.present[:n]):
                     cell = (int(state.vtype[i]), int(state.x[i] // bin_m), int(state.lane[i]))
@@ -110,9 +121,13 @@ def slow_line(waits: dict[str, int], slow: float) -> str:
     def share(k: str) -> str:
         return f"{waits[k]} ({waits[k] / steps:.2f})" if steps else str(waits[k])
 
+    braked, forced = waits["braked"], waits["braked_forced"]
     return (f"Learned CAV-steps under {slow:g} m/s with a lane still to cross to the goal lane: {steps}; a change toward "
             f"it allowed by the mask: {share('allowed')}; chosen by the policy: {share('chosen')}; executed: "
-            f"{share('executed')}.")
+            f"{share('executed')}.\nIts CAV-steps at {slow:g} m/s or more with a lane still to cross: "
+            f"{waits['fast_steps']}; "
+            f"kept its lane and braked on {braked}; of those, the mask allowed no keep-lane action but braking on "
+            f"{forced}{f' ({forced / braked:.2f})' if braked else ''}.")
 
 
 def main(argv: list[str] | None = None) -> int:

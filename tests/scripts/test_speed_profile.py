@@ -28,7 +28,7 @@ def test_keep_lane_drives_its_depart_speed_in_every_cell_of_a_real_episode():
     """SUMO: ``keep`` holds each CAV's lane and its depart speed (10 m/s), so every cell reads 10, in the lane rows
     the CAVs departed in, along the whole road."""
     env_id, cells, waits = load_script("speed_profile").profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {})
-    assert waits == {"steps": 0, "allowed": 0, "chosen": 0, "executed": 0}  # no --slow: nothing counted
+    assert not any(waits.values())  # no --slow: nothing counted
     assert env_id == "gitsr/HighwayOffRamp-v0" and cells
     assert all(steps > 0 and total == pytest.approx(10.0 * steps) for total, steps in cells.values())
     assert len({stretch for _, stretch, _ in cells}) >= 3  # the CAVs drove past several stretches
@@ -43,6 +43,7 @@ def test_slow_counts_the_steps_short_of_the_goal_lane_and_what_the_mask_and_the_
                                      slow=11.0)
     assert waits["steps"] > 0 and waits["chosen"] == 0 and waits["executed"] == 0
     assert 0 < waits["allowed"] < waits["steps"]
+    assert waits["fast_steps"] == 0 and waits["braked"] == 0  # keep lane drives 10 m/s: never at 11 or more
     line = module.slow_line(waits, 11.0)
     assert line.startswith(f"Learned CAV-steps under 11 m/s with a lane still to cross to the goal lane: {waits['steps']}")
     _, _, none = module.profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {}, slow=11.0)
@@ -53,3 +54,31 @@ def test_a_negative_or_nan_slow_is_refused():
     for bad in ("-1", "nan"):
         with pytest.raises(SystemExit, match="--slow must be a speed of at least 0 m/s"):
             load_script("speed_profile").main(["x.ckpt", "--seed", "0", "--slow", bad])
+
+
+
+def test_braking_in_lane_is_counted_at_speed(monkeypatch):
+    """SUMO, 1 m/s and above: a policy that keeps its lane and brakes on every step (always allowed) is counted
+    braking on every step with a lane to cross; keep lane (10 m/s, no braking) on none. The forced share is only
+    bounded here: which steps had a leader too close is the kernel's, tested in tests/envs/test_masking.py."""
+    import numpy as np
+
+    import gitsr.evaluation
+    from gitsr.envs.actions import LAT_KEEP, LON_DECELERATE, compose
+
+    module = load_script("speed_profile")
+    _, _, keep = module.profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {"action_mask": True}, slow=1.0)
+    assert keep["fast_steps"] > 0 and keep["braked"] == 0 == keep["braked_forced"]
+
+    resolve = gitsr.evaluation.resolve_policy
+
+    def braking(*args, **kwargs):
+        def make(n_cavs, seed):
+            return lambda obs: np.full(n_cavs, compose(LAT_KEEP, LON_DECELERATE))
+        return resolve(*args, **kwargs)._replace(make_policy=make)
+
+    monkeypatch.setattr(gitsr.evaluation, "resolve_policy", braking)
+    _, _, brake = module.profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {"action_mask": True}, slow=1.0)
+    assert brake["fast_steps"] > 0 and brake["braked"] == brake["fast_steps"]
+    assert 0 <= brake["braked_forced"] <= brake["braked"]
+    assert "kept its lane and braked on" in module.slow_line(brake, 1.0)
