@@ -23,17 +23,17 @@ from typing import Any
 import numpy as np
 
 
-def _nearest(state: Any, i: int, row: int, n_veh: int) -> tuple[int | None, int | None]:
+def _nearest(present: np.ndarray, x: np.ndarray, lane: np.ndarray, i: int, row: int) -> tuple[int | None, int | None]:
     """The slots of the nearest follower and leader of vehicle ``i`` in observation row ``row``."""
     follower = leader = None
-    for j in range(n_veh):
-        if j == i or not state.present[j] or int(state.lane[j]) != row:
+    for j in np.flatnonzero(present & (lane == row)):
+        if j == i:
             continue
-        if state.x[j] >= state.x[i]:
-            if leader is None or state.x[j] < state.x[leader]:
-                leader = j
-        elif follower is None or state.x[j] > state.x[follower]:
-            follower = j
+        if x[j] >= x[i]:
+            if leader is None or x[j] < x[leader]:
+                leader = int(j)
+        elif follower is None or x[j] > x[follower]:
+            follower = int(j)
     return follower, leader
 
 
@@ -65,15 +65,14 @@ def changes(env_id: str, seed: int, episodes: int, env_kwargs: dict[str, Any]) -
             obs, _ = env.reset(seed=s)
             while True:
                 sumo, state = task.sumo, task._state
-                n_veh = state.present.shape[0]
                 mask = obs["action_mask"].copy()
                 before = {}
                 for i in np.flatnonzero(state.present[:n]):
                     vid = task._ids[i]
                     before[i] = (sumo.vehicle.getRoadID(vid), sumo.vehicle.getLaneIndex(vid), int(state.lane[i]),
                                  float(state.x[i]), float(state.v[i]), float(state.length[i]))
-                snapshot = (state.present.copy(), state.x.copy(), state.v.copy(), state.lane.copy(),
-                            state.length.copy())
+                present, xs, vs, lanes, lengths = (state.present.copy(), state.x.copy(), state.v.copy(),
+                                                   state.lane.copy(), state.length.copy())
                 obs, _, terminated, truncated, _ = env.step(action)
                 live = set(sumo.vehicle.getIDList())
                 for i, (road, index, row, x, v, length) in before.items():
@@ -85,20 +84,18 @@ def changes(env_id: str, seed: int, episodes: int, env_kwargs: dict[str, Any]) -
                         continue
                     lat = LAT_LEFT if new > index else LAT_RIGHT
                     allowed = bool(mask[i, [compose(lat, lon) for lon in range(N_LON)]].any())
-                    prev = type("S", (), {"present": snapshot[0], "x": snapshot[1], "v": snapshot[2],
-                                          "lane": snapshot[3], "length": snapshot[4]})
                     target = row + (1 if lat == LAT_LEFT else -1)
-                    f, ld = _nearest(prev, i, target, n_veh)
+                    f, ld = _nearest(present, xs, lanes, i, target)
                     rec: dict[str, Any] = {"seed": s, "cav": int(i), "type": int(task._cav_vtype[i]), "x": x, "v": v,
                                            "allowed": allowed}
                     if f is not None:  # the env's follower rule at the CAV's speed kept (lon = maintain)
-                        vf = float(snapshot[2][f])
-                        rec["follower_gap"] = (x - length + v * dt) - (float(snapshot[1][f]) + vf * dt)
+                        vf = float(vs[f])
+                        rec["follower_gap"] = (x - length + v * dt) - (float(xs[f]) + vf * dt)
                         rec["follower_need"] = follower_need(vf, v, task.config.follower_gap)
                         rec["follower_v"] = vf
                     if ld is not None:
-                        vl = float(snapshot[2][ld])
-                        rec["leader_gap"] = (float(snapshot[1][ld]) - float(snapshot[4][ld]) + vl * dt) - (x + v * dt)
+                        vl = float(vs[ld])
+                        rec["leader_gap"] = (float(xs[ld]) - float(lengths[ld]) + vl * dt) - (x + v * dt)
                         rec["leader_need"] = MIN_GAP + v * dt + max(v ** 2 - vl ** 2, 0.0) / (2 * decel)
                     out.append(rec)
                 if terminated or truncated:
