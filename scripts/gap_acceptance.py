@@ -37,22 +37,11 @@ def _nearest(present: np.ndarray, x: np.ndarray, lane: np.ndarray, i: int, row: 
     return follower, leader
 
 
-def follower_need(vf: float, v: float, rule: str) -> float:
-    """The gap the mask's rule 3 asks of a follower at ``vf`` behind a CAV at ``v`` (gitsr/envs/masking.py)."""
-    from gitsr.envs.masking import FOLLOWER_DECEL, FOLLOWER_REACTION, MIN_GAP
-    from gitsr.envs.network import MIN_GAP as VTYPE_MIN_GAP
-    from gitsr.envs.network import VTYPE_ACCEL, VTYPE_DECEL, VTYPE_TAU
-
-    if rule == "idm":
-        return VTYPE_MIN_GAP + max(vf * VTYPE_TAU + vf * (vf - v) / (2 * np.sqrt(VTYPE_ACCEL * VTYPE_DECEL)), 0.0)
-    return MIN_GAP + vf * FOLLOWER_REACTION + max(vf ** 2 - v ** 2, 0.0) / (2 * FOLLOWER_DECEL)
-
-
 def changes(env_id: str, seed: int, episodes: int, env_kwargs: dict[str, Any]) -> list[dict[str, Any]]:
     """One record per lane change SUMO's driver made for a CAV over ``episodes`` episodes from ``seed``."""
     from gitsr.envs import make
     from gitsr.envs.actions import LAT_LEFT, LAT_RIGHT, N_LON, compose
-    from gitsr.envs.masking import MIN_GAP
+    from gitsr.envs.masking import MIN_GAP, follower_need
 
     kwargs = {"action_mask": True, "route_mask": True, **env_kwargs, "cav_control": "sumo"}
     env = make(env_id, **kwargs)

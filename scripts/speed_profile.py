@@ -46,7 +46,7 @@ def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed
     _, env_id, kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
     env = make(env_id, **kwargs)
     task = env.unwrapped
-    from gitsr.envs.actions import LAT_KEEP, LON_ACCELERATE, LON_DECELERATE, LON_MAINTAIN, N_LON, compose, split
+    from gitsr.envs.actions import LAT_KEEP, LON_ACCELERATE, LON_DECELERATE, LON_MAINTAIN, N_LAT, N_LON, compose, split
 
     cells: dict[Cell, list[float]] = {}
     waits = {"steps": 0, "allowed": 0, "chosen": 0, "executed": 0, "fast_steps": 0, "braked": 0, "braked_forced": 0}
@@ -62,11 +62,11 @@ def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed
                     lanes = np.asarray(task._route_need()[0], np.float64)
                     waiting = state.present[:n] & (state.v[:n] < slow) & (lanes > 0)
                     toward = task.route_toward()  # (n, lat)
-                    allowed = np.array([[obs["action_mask"][i, compose(lat, lon)] for lon in range(N_LON)]
-                                        for i in range(n) for lat in range(3)]).reshape(n, 3, N_LON).any(axis=2)
+                    by_lat = obs["action_mask"].reshape(n, N_LAT, N_LON) > 0  # action 3 * lat + lon
+                    allowed = by_lat.any(axis=2)  # (n, lat)
                     fast = state.present[:n] & (state.v[:n] >= slow) & (lanes > 0)
-                    keep_up = (obs["action_mask"][:, [compose(LAT_KEEP, LON_ACCELERATE), compose(LAT_KEEP, LON_MAINTAIN)]]
-                               > 0).any(axis=1)  # (n,) keeping the lane without braking is allowed
+                    # (n,) keeping the lane without braking is allowed
+                    keep_up = by_lat[:, LAT_KEEP, [LON_ACCELERATE, LON_MAINTAIN]].any(axis=1)
                     slow_toward = (waiting, toward, fast, keep_up)
                     waits["fast_steps"] += int(fast.sum())
                     waits["steps"] += int(waiting.sum())

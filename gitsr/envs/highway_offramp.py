@@ -114,7 +114,8 @@ class HighwayOffRampEnv(SumoTask):
     the commands) or ``"shield"`` (the joint action made safe first; ``info["executed_action"]`` and
     ``info["shield_replaced"]``); a collision-free task is a different task: report which setting a figure belongs to.
     ``render_mode="rgb_array"``: :meth:`render` returns a top-down frame of the road (HDVs green, CAVs coloured by their
-    exit, collisions marked). """
+    exit, collisions marked).
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
     Config = OffRampConfig

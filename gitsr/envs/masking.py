@@ -46,7 +46,7 @@ from gitsr.envs.network import MIN_GAP as VTYPE_MIN_GAP
 from gitsr.envs.network import VTYPE_ACCEL, VTYPE_DECEL, VTYPE_TAU
 from gitsr.envs.observation import VehicleState, _compiled
 
-__all__ = ["MIN_GAP", "FOLLOWER_REACTION", "FOLLOWER_DECEL", "FOLLOWER_GAPS", "action_mask"]
+__all__ = ["MIN_GAP", "FOLLOWER_REACTION", "FOLLOWER_DECEL", "FOLLOWER_GAPS", "action_mask", "follower_need"]
 
 MIN_GAP = 2.0  #: m, bumper to bumper, kept after the step to leader and follower
 FOLLOWER_REACTION = 1.0  #: s, a follower's reaction time before it brakes
@@ -69,18 +69,36 @@ def action_mask(state: VehicleState, n_cavs: int, can_change: np.ndarray, step_l
     Returns:
         ``(n_cavs, 9)`` int8, 1 where the action ``3 * lat + lon`` is allowed.
     """
-    if follower_gap not in FOLLOWER_GAPS:
-        raise ValueError(f"follower_gap must be one of {list(FOLLOWER_GAPS)}, got {follower_gap!r}")
     # one compiled pass (numba, as the observation): the rule on 4-element NumPy arrays cost about 100 us a step
     return _mask_kernel(state.present, state.x, state.v, state.lane, state.length, n_cavs,
                         np.ascontiguousarray(can_change, np.bool_), float(step_length), float(accel), float(decel),
-                        float(v_max), MIN_GAP, FOLLOWER_REACTION, FOLLOWER_DECEL, follower_gap == "idm",
-                        VTYPE_MIN_GAP, VTYPE_TAU, 2.0 * np.sqrt(VTYPE_ACCEL * VTYPE_DECEL))
+                        float(v_max), MIN_GAP, _is_idm(follower_gap))
+
+
+def follower_need(v_follow: float, v_cav: float, follower_gap: str = "brake") -> float:
+    """Rule 3: the gap (m, bumper to bumper after the step) a follower at ``v_follow`` needs behind a CAV changing
+    in at ``v_cav`` (m/s), by ``follower_gap`` (``"brake"`` or ``"idm"``; see the module)."""
+    return _follower_need(float(v_follow), float(v_cav), _is_idm(follower_gap))
+
+
+def _is_idm(follower_gap: str) -> bool:
+    if follower_gap not in FOLLOWER_GAPS:
+        raise ValueError(f"follower_gap must be one of {list(FOLLOWER_GAPS)}, got {follower_gap!r}")
+    return follower_gap == "idm"
+
+
+_IDM_TWO_SQRT_AB = 2.0 * np.sqrt(VTYPE_ACCEL * VTYPE_DECEL)
 
 
 @_compiled
-def _mask_kernel(present, x, v, lane, length, n_cavs, can_change, dt, accel, decel, v_max, min_gap, reaction,
-                 follower_decel, idm, idm_min_gap, idm_tau, idm_two_sqrt_ab):
+def _follower_need(v_follow, v_cav, idm):
+    if idm:  # MSCFModel_IDM::getSecureGap, behind the follower's minGap
+        return VTYPE_MIN_GAP + max(v_follow * VTYPE_TAU + v_follow * (v_follow - v_cav) / _IDM_TWO_SQRT_AB, 0.0)
+    return MIN_GAP + v_follow * FOLLOWER_REACTION + max(v_follow ** 2 - v_cav ** 2, 0.0) / (2.0 * FOLLOWER_DECEL)
+
+
+@_compiled
+def _mask_kernel(present, x, v, lane, length, n_cavs, can_change, dt, accel, decel, v_max, min_gap, idm):
     mask = np.ones((n_cavs, N_ACTIONS), np.int8)
     n_veh = present.shape[0]
     dv = np.array([accel * dt, 0.0, -decel * dt])  # by lon: accelerate, maintain, decelerate
@@ -113,13 +131,7 @@ def _mask_kernel(present, x, v, lane, length, n_cavs, can_change, dt, accel, dec
                 elif lat != LAT_KEEP:  # a follower in the target lane
                     for lon in range(3):
                         gap = (x[i] - length[i] + moved[lon]) - (x[j] + v[j] * dt)
-                        if idm:  # MSCFModel_IDM::getSecureGap, behind the follower's minGap
-                            need = idm_min_gap + max(v[j] * idm_tau + v[j] * (v[j] - v_new[lon]) / idm_two_sqrt_ab,
-                                                     0.0)
-                        else:
-                            need = (min_gap + v[j] * reaction
-                                    + max(v[j] ** 2 - v_new[lon] ** 2, 0.0) / (2.0 * follower_decel))
-                        if not gap >= need:
+                        if not gap >= _follower_need(v[j], v_new[lon], idm):
                             ok[lon] = False
             for lon in range(3):
                 mask[i, 3 * lat + lon] = 1 if ok[lon] else 0

@@ -144,6 +144,16 @@ def test_the_idm_follower_rule_hand_computed():
         action_mask(s, 1, np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX, "krauss")
 
 
+def test_the_idm_need_is_smaller_behind_a_faster_cav_and_larger_behind_a_much_slower_one():
+    from gitsr.envs.masking import follower_need as need
+
+    assert need(15.0, 20.0, "idm") == pytest.approx(2.5 + 15.0 - 15.0 * 5.0 / (2 * (2.6 * 4.5) ** 0.5))
+    assert need(15.0, 20.0, "brake") == pytest.approx(2.0 + 15.0)
+    assert need(25.0, 5.0, "idm") > need(25.0, 5.0, "brake")  # 2.5 + 25 + 73.1 against 2 + 25 + 66.7
+    with pytest.raises(ValueError, match="follower_gap must be one of \\['brake', 'idm'\\], got 'krauss'"):
+        need(15.0, 20.0, "krauss")
+
+
 def test_follower_gap_needs_the_mask_or_the_shield_and_reaches_both(make_env):
     with pytest.raises(ValueError, match="follower_gap='idm' is a rule of the action mask and the shield: it needs"):
         gym.make(gitsr.ENV_ID, follower_gap="idm")

@@ -23,13 +23,6 @@ def test_the_table_counts_each_refusal_by_the_rule_that_failed():
                         "follower 13.0 m/s, CAV 16.5 m/s; gap / need 0.50 (quartiles 0.50-0.50).")
 
 
-def test_the_idm_need_is_smaller_behind_a_faster_cav_and_larger_behind_a_much_slower_one():
-    need = load_script("gap_acceptance").follower_need
-    assert need(15.0, 20.0, "idm") == pytest.approx(2.5 + 15.0 - 15.0 * 5.0 / (2 * (2.6 * 4.5) ** 0.5))
-    assert need(15.0, 20.0, "brake") == pytest.approx(2.0 + 15.0)
-    assert need(25.0, 5.0, "idm") > need(25.0, 5.0, "brake")  # 2.5 + 25 + 73.1 against 2 + 25 + 66.7
-
-
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         load_script("gap_acceptance").main(["--episodes", "0"])
