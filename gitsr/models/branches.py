@@ -14,7 +14,8 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-__all__ = ["GridBranch", "GraphBranch", "FeatureListBranch", "NearestFeatureBranch", "VectorBranch"]
+__all__ = ["GridBranch", "GraphBranch", "FeatureListBranch", "NearestFeatureBranch", "VectorBranch",
+           "relative_lane_features"]
 
 
 def _check_width(encoder: nn.Module, width: int, what: str) -> None:
@@ -119,10 +120,19 @@ class NearestFeatureBranch(nn.Module):
     (``X_j - X_i``) and a presence flag after each row. Slots with no such vehicle are zero rows with flag 0,
     so the width does not change when the traffic is lighter or denser than in training.
 
+    N's headway columns are per lane of the road (``4 + 2 * n_lanes`` columns), so its width still follows the
+    lane count. With ``lanes="relative"`` every row (the CAV's and its neighbours') first keeps only the headways
+    of its own lane and the lanes beside it (:func:`relative_lane_features`), and the width is the same on any
+    road (``F = 12``).
+
     Args:
         encoder: a token encoder (e.g. :class:`~gitsr.encoders.TokenMLP`) with
-            ``in_dim = F + k * (F + 1)`` (153 by default on the off-ramp task: 10 features).
+            ``in_dim = F + k * (F + 1)`` (153 by default on the off-ramp task: 10 features; 181 with
+            ``lanes="relative"`` on either task and any lane count).
         k: neighbours per CAV (default ``13``: every other vehicle of the default 14).
+        lanes: ``"absolute"`` (default): N's rows as the env gives them, a headway pair per lane of the road.
+            ``"relative"``: per row the headway pairs of the lanes to its right, its own and to its left, and
+            whether the lanes beside it exist, so a network trained on one lane count runs on another.
 
     Shapes:
         - **input:** ``obs["features"]`` ``(B, V, F)``, ``obs["vehicle_mask"]`` ``(B, V)``,
@@ -132,15 +142,19 @@ class NearestFeatureBranch(nn.Module):
 
     obs_keys = ("features", "vehicle_mask", "agent_mask")
 
-    def __init__(self, encoder: nn.Module, k: int = 13) -> None:
+    def __init__(self, encoder: nn.Module, k: int = 13, lanes: Literal["absolute", "relative"] = "absolute") -> None:
         super().__init__()
         if k < 1:
             raise ValueError(f"k must be at least 1, got {k}")
-        self.encoder, self.k = encoder, k
+        if lanes not in ("absolute", "relative"):
+            raise ValueError(f"lanes must be 'absolute' or 'relative', got {lanes!r}")
+        self.encoder, self.k, self.lanes = encoder, k, lanes
         self.out_dim = encoder.out_dim
 
     def tokens(self, obs: dict[str, Tensor]) -> Tensor:
         x, present = obs["features"], obs["vehicle_mask"].bool()
+        if self.lanes == "relative":
+            x = relative_lane_features(x, present)
         B, V, F = x.shape
         C = obs["agent_mask"].shape[1]
         dx = x[:, None, :, 0] - x[:, :C, None, 0]  # (B, C, V): X_j - X_i
@@ -158,8 +172,40 @@ class NearestFeatureBranch(nn.Module):
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:
         tokens = self.tokens(obs)
-        _check_width(self.encoder, tokens.shape[-1], f"NearestFeatureBranch(k={self.k})")
+        _check_width(self.encoder, tokens.shape[-1], f"NearestFeatureBranch(k={self.k}, lanes={self.lanes!r})")
         return self.encoder(tokens, obs["agent_mask"])
+
+
+def relative_lane_features(x: Tensor, present: Tensor) -> Tensor:
+    """The env's matrix N with its per-lane headways taken relative to each row's own lane.
+
+    N's columns are ``X, V, lane, type`` (``lane`` is ``1..n_lanes``, 1 the rightmost row), then the headway to
+    the nearest vehicle ahead in each lane of the road, then behind (:class:`~gitsr.envs.observation.
+    ObservationBuilder`). Row ``j`` in lane ``l`` keeps ``X, V, lane, type``, then the ahead headways in lanes
+    ``l - 1, l, l + 1`` (right, own, left: the lanes a change right, keeping the lane and a change left lead to),
+    the behind headways in the same lanes, and two flags, whether the lanes to the right and to the left exist
+    (a missing lane's headways are 0). Absent rows stay all zero.
+
+    Args:
+        x: N, ``(B, V, 4 + 2 * n_lanes)``.
+        present: which rows are vehicles, ``(B, V)`` bool.
+
+    Shapes:
+        - **input:** ``x`` ``(B, V, 4 + 2 * n_lanes)``, ``present`` ``(B, V)``
+        - **output:** ``(B, V, 12)``
+    """
+    B, V, F = x.shape
+    if F < 6 or (F - 4) % 2:
+        raise ValueError(f"features have {F} columns; the env's matrix N has 4 + 2 * n_lanes (at least 6)")
+    n_lanes = (F - 4) // 2
+    lane = x[..., 2].round().long() - 1  # the row's lane index, 0 = rightmost
+    beside = lane.unsqueeze(-1) + torch.tensor([-1, 0, 1], device=x.device)  # (B, V, 3): right, own, left
+    exists = (beside >= 0) & (beside < n_lanes) & present.unsqueeze(-1)
+    index = beside.clamp(0, n_lanes - 1)
+    keep = exists.to(x.dtype)
+    ahead = x[..., 4:4 + n_lanes].gather(-1, index) * keep
+    behind = x[..., 4 + n_lanes:].gather(-1, index) * keep
+    return torch.cat([x[..., :4] * present.unsqueeze(-1).to(x.dtype), ahead, behind, keep[..., [0, 2]]], dim=-1)
 
 
 class VectorBranch(nn.Module):

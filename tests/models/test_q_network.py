@@ -223,3 +223,94 @@ def test_a_network_built_on_one_traffic_runs_on_denser_traffic_only_with_the_nea
             else:
                 with pytest.raises(ValueError, match="TokenMLP"):
                     net(obs)
+
+
+def test_relative_lane_features_by_hand():
+    """3 lanes: rows in the right, middle and left lane, and an absent row."""
+    from gitsr.models.branches import relative_lane_features
+
+    #                 X    V    lane type  ahead l0 l1 l2    behind l0 l1 l2
+    n = torch.tensor([[[0.5, 0.4, 1.0, 1.0, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60],
+                       [0.3, 0.2, 2.0, 4.0, 0.11, 0.21, 0.31, 0.41, 0.51, 0.61],
+                       [0.2, 0.1, 3.0, 4.0, 0.12, 0.22, 0.32, 0.42, 0.52, 0.62],
+                       [0.0, 0.0, 0.0, 0.0, 0.00, 0.00, 0.00, 0.00, 0.00, 0.00]]])
+    present = torch.tensor([[True, True, True, False]])
+    out = relative_lane_features(n, present)
+    #                 X    V    lane type  ahead r own l       behind r own l     right left
+    expected = torch.tensor([[[0.5, 0.4, 1.0, 1.0, 0.00, 0.10, 0.20, 0.00, 0.40, 0.50, 0.0, 1.0],
+                              [0.3, 0.2, 2.0, 4.0, 0.11, 0.21, 0.31, 0.41, 0.51, 0.61, 1.0, 1.0],
+                              [0.2, 0.1, 3.0, 4.0, 0.22, 0.32, 0.00, 0.52, 0.62, 0.00, 1.0, 0.0],
+                              [0.0] * 12]])
+    torch.testing.assert_close(out, expected)
+    with pytest.raises(ValueError, match="4 \\+ 2 \\* n_lanes"):
+        relative_lane_features(n[..., :9], present)
+
+
+def test_relative_lanes_see_the_same_scene_on_a_road_with_an_empty_lane_more():
+    """The same vehicles observed on 3 lanes and on 4 (the fourth, on the left, empty): with relative lanes every
+    token is the same but the left-lane columns of the rows in lane 2, which now have an empty lane to their left."""
+    import dataclasses
+
+    import numpy as np
+
+    from gitsr.envs.observation import ObservationBuilder, VehicleState
+    from gitsr.testing import GEO, N_VEHICLES
+
+    rng = np.random.default_rng(5)
+    s = VehicleState.empty(N_VEHICLES)
+    s.present[:] = rng.random(N_VEHICLES) < 0.8
+    s.present[:4] = True
+    s.x[:] = rng.uniform(5, 395, N_VEHICLES)
+    s.v[:] = rng.uniform(0, 25, N_VEHICLES)
+    s.lane[:] = rng.integers(0, 3, N_VEHICLES)
+    s.lane[:3] = [0, 1, 2]
+    s.vtype[:] = [1, 1, 2, 2] + [3] * 10
+
+    def tokens(n_lanes):
+        obs = ObservationBuilder(dataclasses.replace(GEO, n_lanes=n_lanes))(s)
+        obs = {k: torch.as_tensor(v).unsqueeze(0) for k, v in obs.items()}
+        return NearestFeatureBranch(TokenMLP(), k=5, lanes="relative").tokens(obs)[0]
+
+    three, four = tokens(3), tokens(4)
+    assert three.shape == four.shape == (4, 12 + 5 * 13)
+    rows = lambda t: torch.cat([t[:, None, :12], t[:, 12:].reshape(4, 5, 13)[..., :12]], dim=1)  # (CAV, row, 12)
+    a, b = rows(three), rows(four)
+    in_lane_2 = (a[..., 2] == 3) & (a[..., 3] > 0)
+    assert in_lane_2.any() and (~in_lane_2 & (a[..., 3] > 0)).any()
+    left = [6, 9, 11]  # the headways ahead and behind in the lane to the left, and whether it exists
+    same = [c for c in range(12) if c not in left]
+    torch.testing.assert_close(a[..., same], b[..., same])
+    torch.testing.assert_close(a[..., left][~in_lane_2], b[..., left][~in_lane_2])
+    assert (a[..., left][in_lane_2] == 0).all()  # no lane there
+    assert (b[..., left][in_lane_2] == 1).all()  # an empty lane: no vehicle ahead or behind (1 = x_road), and it exists
+    with pytest.raises(ValueError, match="lanes must be"):
+        NearestFeatureBranch(TokenMLP(), lanes="left")
+
+
+@pytest.mark.parametrize("env_id", ["gitsr/HighwayOffRamp-v0", "gitsr/HighwayMerge-v0"])
+def test_a_network_built_on_three_lanes_runs_on_two_and_four_only_with_relative_lanes(env_id, tmp_path):
+    """Real env observations: built (the lazy first layer sized) on the default 3 lanes, then given 2 and 4."""
+    import gymnasium as gym
+    import numpy as np
+
+    def first_obs(n_lanes):
+        env = gym.make(env_id, n_lanes=n_lanes, network_cache=str(tmp_path))
+        try:
+            obs, _ = env.reset(seed=0)
+            for _ in range(30):  # vehicles depart over the first seconds
+                obs, *_ = env.step(np.full(4, 4, np.int64))
+            return {k: torch.as_tensor(v).unsqueeze(0) for k, v in obs.items()}
+        finally:
+            env.close()
+
+    torch.manual_seed(0)
+    relative = QNetwork([NearestFeatureBranch(TokenMLP(None, out_dim=16), lanes="relative")], head_hidden=[16]).eval()
+    absolute = QNetwork([NearestFeatureBranch(TokenMLP(None, out_dim=16))], head_hidden=[16]).eval()
+    with torch.no_grad():
+        obs = first_obs(3)
+        assert relative(obs).shape == absolute(obs).shape == (1, 4, 9)
+        for n_lanes in (2, 4):
+            obs = first_obs(n_lanes)
+            assert relative(obs).isfinite().all()
+            with pytest.raises(ValueError, match="in_dim"):
+                absolute(obs)
