@@ -1,8 +1,9 @@
 # driver: one learner recipe for both tasks (issue 17), identical but for data.env_id.
 # gitsr_plus (docs/results.md §4: a dueling double DQN with 3-step returns, prioritized replay, action masking and
 # per-CAV rewards), with MADQN's representation in its fixed-width form (gitsr.models.NearestFeatureBranch: each
-# CAV's row next to the rows of its 13 nearest vehicles, an MLP; recipes/madqn_nearest.yaml) in place of GITSR's
-# encoders, so that a trained policy runs under any vehicle count, plus:
+# CAV's row next to the rows of its 13 nearest vehicles, each row's headways taken in its own lane and the lanes
+# beside it, an MLP; recipes/madqn_nearest_lanes.yaml) in place of GITSR's encoders, so that a trained policy runs
+# under any vehicle count and any lane count, plus:
 #   - the joint-action shield (cav_safety: shield, gitsr/envs/shield.py): the CAVs' joint action is made safe
 #     before it runs; its rule 2c counts only the HDVs ahead (shield_hdv_cut_in: ahead: SUMO makes an edge's
 #     lane changes front to back, so an HDV behind sees the CAV's change first);
@@ -21,8 +22,9 @@
 # docs/results.md §7.7-7.11: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
 # 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 the success term; v4 the
 # MADQN feature-list branch instead of GITSR's grid Transformer and graph branches (recipes/driver_v4.yaml, the
-# base of the experiments that ran it); v5 its fixed-width form; v6 (this) v5 with follower_gap: idm, chosen on
-# the validation range (§7.11).
+# base of the experiments that ran it); v5 its fixed-width form; v6 v5 with follower_gap: idm (§7.11); v7 (this)
+# v6 with the feature list's lanes relative to each vehicle (lanes: relative), chosen on the validation range
+# (§7.12).
 #   gitsr fit --config driver                                        # the off-ramp task
 #   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
 # Score it under a task's own reward, as chosen on validation (§7.9: with route_commit 80 m, a policy-only layer it
@@ -49,6 +51,7 @@ model:
         - class_path: gitsr.models.NearestFeatureBranch
           init_args:
             k: 13
+            lanes: relative
             encoder:
               class_path: gitsr.encoders.TokenMLP
               init_args: {hidden_dims: [256], out_dim: 128}
