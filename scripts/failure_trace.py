@@ -1,6 +1,8 @@
 """Why CAVs miss their goal lane: per CAV, the steps it spent within ``--window`` m of where it must be in its goal
 lane with lanes still to cross; its speed there against the speed of the vehicles beside it in the lane it must
-change into, how often the action mask allowed a change toward its goal, and what its policy chose.
+change into, how often the action mask allowed a change toward its goal, and what its policy chose. Where the shield
+refused a chosen change toward the goal, whether it would have kept it without its rule 2c (the HDVs two lanes over
+predicted to cut in: ``shield_hdv_cut_in="none"``), asked of the shield on the same state before the step.
 
     python scripts/failure_trace.py runs/experiments/driver3_merge/trials/driver-seed2/checkpoints/last.ckpt \\
         --seed 5000 --episodes 100
@@ -43,7 +45,7 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
             obs, _ = env.reset(seed=s)
             n = task.n_cavs
             books = [dict(steps=0, speed=0.0, beside=0.0, beside_steps=0, allowed=0, accelerate=0, decelerate=0,
-                          chose=0, refused=0) for _ in range(n)]
+                          chose=0, refused=0, refused_2c=0) for _ in range(n)]
             while True:
                 action = np.asarray(policy(obs))
                 state = task._state
@@ -72,10 +74,15 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
                         if near.any():
                             b["beside"] += float(state.v[near].mean())
                             b["beside_steps"] += 1
+                shielded = task.config.cav_safety == "shield" and any(chose_toward.values())
+                without_2c = task._shield(action.tolist(), hdv_cut_in="none")[0] if shielded else None
                 obs, _, terminated, truncated, info = env.step(action)
                 if "executed_action" in info:  # the shield: a change toward the goal replaced by keeping the lane
                     for i, chose in chose_toward.items():
-                        books[i]["refused"] += chose and int(info["executed_action"][i]) // N_LON == LAT_KEEP
+                        refused = chose and int(info["executed_action"][i]) // N_LON == LAT_KEEP
+                        books[i]["refused"] += refused
+                        books[i]["refused_2c"] += bool(refused and without_2c is not None
+                                                       and int(without_2c[i]) // N_LON == int(action[i]) // N_LON)
                 if terminated or truncated:
                     break
             for i, status in enumerate(info["cav_status"]):
@@ -86,7 +93,8 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
                     {"steps": b["steps"], "speed": b["speed"] / b["steps"],
                      "beside": b["beside"] / b["beside_steps"] if b["beside_steps"] else float("nan"),
                      "allowed": b["allowed"] / b["steps"], "chose": b["chose"] / b["steps"],
-                     "refused": b["refused"] / b["steps"], "accelerate": b["accelerate"] / b["steps"],
+                     "refused": b["refused"] / b["steps"], "refused_2c": b["refused_2c"] / b["steps"],
+                     "accelerate": b["accelerate"] / b["steps"],
                      "decelerate": b["decelerate"] / b["steps"]})
     finally:
         env.close()
@@ -102,16 +110,17 @@ def _mean(values: list[float]) -> float:
 def table(results: dict[str, list[dict[str, float]]], window: float) -> str:
     lines = [f"| CAVs with a lane to cross within {window:g} m | CAVs | steps there | their speed (m/s) | speed "
              "beside them in the lane to change into (m/s) | steps a change toward the goal was allowed | steps "
-             "choosing such a change | steps it was refused by the shield | steps keeping the lane accelerating | steps "
-             "keeping the lane braking |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "choosing such a change | steps it was refused by the shield | of those, kept without rule 2c | steps "
+             "keeping the lane accelerating | steps keeping the lane braking |", "|---" * 11 + "|"]
     for outcome, rows in results.items():
         if not rows:
-            lines.append(f"| {outcome} | 0 |" + " - |" * 8)
+            lines.append(f"| {outcome} | 0 |" + " - |" * 9)
             continue
 
         means = {k: _mean([r[k] for r in rows]) for k in rows[0]}
         lines.append(f"| {outcome} | {len(rows)} | {means['steps']:.1f} | {means['speed']:.1f} | "
                      f"{means['beside']:.1f} | {means['allowed']:.2f} | {means['chose']:.2f} | {means['refused']:.2f} | "
+                     f"{means['refused_2c']:.2f} | "
                      f"{means['accelerate']:.2f} | "
                      f"{means['decelerate']:.2f} |")
     return "\n".join(lines) + "\n"

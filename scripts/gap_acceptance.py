@@ -10,7 +10,9 @@ observation row) made a lane change; it is judged by the mask of the observation
 action with that lateral part was allowed. Each change also gets the gap to its nearest follower in the target row
 before the step and the gap the mask's follower rule (the env's ``follower_gap``) asks of that follower at the CAV's
 speed kept, and the same for the nearest leader. Printed: a markdown table per CAV type, and the followers' figures
-of the refused changes. One process.
+of the refused changes. With ``--hdvs``, also the HDVs' lane changes in the same episodes, by direction (the same
+test: the SUMO lane index after the step, on the same edge), which is what the shield's rule 2c predicts. One
+process.
 """
 
 from __future__ import annotations
@@ -37,8 +39,11 @@ def _nearest(present: np.ndarray, x: np.ndarray, lane: np.ndarray, i: int, row: 
     return follower, leader
 
 
-def changes(env_id: str, seed: int, episodes: int, env_kwargs: dict[str, Any]) -> list[dict[str, Any]]:
-    """One record per lane change SUMO's driver made for a CAV over ``episodes`` episodes from ``seed``."""
+def changes(env_id: str, seed: int, episodes: int, env_kwargs: dict[str, Any],
+            hdv_counts: dict[str, int] | None = None) -> list[dict[str, Any]]:
+    """One record per lane change SUMO's driver made for a CAV over ``episodes`` episodes from ``seed``; the HDVs'
+    lane changes counted by direction into ``hdv_counts`` (``"left"``, ``"right"``, and ``"hdv_steps"``: the
+    HDV-steps watched) when it is given."""
     from gitsr.envs import make
     from gitsr.envs.actions import LAT_LEFT, LAT_RIGHT, N_LON, compose
     from gitsr.envs.masking import MIN_GAP, follower_need
@@ -60,10 +65,23 @@ def changes(env_id: str, seed: int, episodes: int, env_kwargs: dict[str, Any]) -
                     vid = task._ids[i]
                     before[i] = (sumo.vehicle.getRoadID(vid), sumo.vehicle.getLaneIndex(vid), int(state.lane[i]),
                                  float(state.x[i]), float(state.v[i]), float(state.length[i]))
+                hdvs = {}
+                if hdv_counts is not None:
+                    for k in np.flatnonzero(state.present[n:]) + n:
+                        vid = task._ids[k]
+                        hdvs[vid] = (sumo.vehicle.getRoadID(vid), sumo.vehicle.getLaneIndex(vid))
                 present, xs, vs, lanes, lengths = (state.present.copy(), state.x.copy(), state.v.copy(),
                                                    state.lane.copy(), state.length.copy())
                 obs, _, terminated, truncated, _ = env.step(action)
                 live = set(sumo.vehicle.getIDList())
+                if hdv_counts is not None:
+                    hdv_counts["hdv_steps"] = hdv_counts.get("hdv_steps", 0) + len(hdvs)
+                    for vid, (road, index) in hdvs.items():
+                        if vid in live and sumo.vehicle.getRoadID(vid) == road:
+                            new = sumo.vehicle.getLaneIndex(vid)
+                            if new != index:
+                                side = "left" if new > index else "right"
+                                hdv_counts[side] = hdv_counts.get(side, 0) + 1
                 for i, (road, index, row, x, v, length) in before.items():
                     vid = task._ids[i]
                     if vid not in live or sumo.vehicle.getRoadID(vid) != road:
@@ -125,15 +143,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON: env arguments over the driver's mask")
     parser.add_argument("--json", help="write every change's record here")
+    parser.add_argument("--hdvs", action="store_true", help="also count the HDVs' lane changes by direction")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
     import torch
 
     torch.set_num_threads(1)
-    records = changes(args.env_id, args.seed, args.episodes, args.env_kwargs)
+    hdv_counts: dict[str, int] | None = {} if args.hdvs else None
+    records = changes(args.env_id, args.seed, args.episodes, args.env_kwargs, hdv_counts)
     print(f"{args.env_id}, SUMO's driver, seeds {args.seed}-{args.seed + args.episodes - 1}\n")
     print(table(records))
+    if hdv_counts is not None:
+        print(f"\nThe HDVs, in {hdv_counts.get('hdv_steps', 0)} HDV-steps: {hdv_counts.get('left', 0)} lane changes to the "
+              f"left, {hdv_counts.get('right', 0)} to the right.")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(records, f)

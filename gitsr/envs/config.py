@@ -50,7 +50,7 @@ OWNED_SUMO_OPTIONS = frozenset({
 #: :func:`gitsr.envs.shield.shield` (the executed actions are in ``info["executed_action"]``).
 CAV_SAFETY_MODES = {"off": (0, 0), "sumo": (31, 512), "shield": (0, 0)}
 #: the shield's rule 2c: which HDVs two lanes over may change into a CAV's target lane (``shield_hdv_cut_in``)
-HDV_CUT_IN = ("all", "ahead", "none")
+HDV_CUT_IN = ("all", "ahead", "ahead_left", "none")
 #: the action mask's rule 3 (``follower_gap``): the braking rule, or the followers' IDM secure gap
 FOLLOWER_GAPS = ("brake", "idm")
 #: env arguments only a learned policy reads: its action mask (and the route mask, which is part of it) and its
@@ -136,8 +136,11 @@ class TaskConfig:
         shield_hdv_cut_in: which HDVs two lanes over the shield's rule 2c treats as changing into a CAV's
             target lane in the same step (:func:`gitsr.envs.shield.shield`): ``"all"`` (default), ``"ahead"``
             (only those whose front is ahead of the CAV's after the step: SUMO makes an edge's lane changes
-            front to back, so an HDV behind sees the CAV's change before it decides its own) or ``"none"`` (a
-            change is judged against its target lane and the other CAVs only). Only with
+            front to back, so an HDV behind sees the CAV's change before it decides its own), ``"ahead_left"`` (as
+            ``"ahead"``, and only cut-ins by a change to the left, i.e. for a CAV's change to the right: SUMO's HDVs
+            on these 400-m roads change right seldom or never, 24 and 0 times in 100 episodes of SUMO's driver on
+            the off-ramp and merge tasks against 116 and 258 changes to the left, ``scripts/gap_acceptance.py
+            --hdvs``) or ``"none"`` (a change is judged against its target lane and the other CAVs only). Only with
             ``cav_safety="shield"``: another value is refused otherwise.
         follower_gap: the gap the action mask (and so the shield, whose rule 2a it is) asks of a follower in a
             lane change's target lane (:mod:`gitsr.envs.masking`, rule 3): ``"brake"`` (default: the follower

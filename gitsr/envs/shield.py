@@ -36,7 +36,9 @@ SUMO moves the vehicle at it, then makes the lane change within the same step).
       target lane from the other side. ``hdv_cut_in="ahead"`` counts only the HDVs whose front is ahead of
       the CAV's after the step: SUMO makes the lane changes of an edge front to back (its lane changer takes
       the vehicle furthest along first), so an HDV behind sees the CAV in the target lane before it decides,
-      and an HDV ahead decides first, unaware of it. ``"none"`` leaves the rule out.
+      and an HDV ahead decides first, unaware of it. ``hdv_cut_in="ahead_left"`` counts those HDVs ahead only
+      where they would cut in by a change to the left (the CAV changes right): SUMO's HDVs on the tasks' short
+      roads seldom change right. ``"none"`` leaves the rule out.
 
    A pair (b, c) is safe when the bumper-to-bumper gap after the step from the front one (larger
    ``x'``) to the one behind satisfies masking's leader rule with both predicted speeds,
@@ -115,7 +117,8 @@ def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, st
             it already (an env with ``action_mask=True`` computed it for the observation); computed here
             otherwise.
         hdv_cut_in: rule 2c's HDVs two lanes over: ``"all"`` (default), ``"ahead"`` (those whose front is
-            ahead of the CAV's after the step) or ``"none"``.
+            ahead of the CAV's after the step), ``"ahead_left"`` (those, for a CAV's change to the right only)
+            or ``"none"``.
         follower_gap: rule 2a's mask, where it is computed here: its follower rule (``"brake"``, default, or
             ``"idm"``; :func:`~gitsr.envs.masking.action_mask`). A ``mask`` given is used as it is.
 
@@ -124,7 +127,7 @@ def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, st
         where ``executed`` differs from ``actions`` (never for an absent CAV).
     """
     if hdv_cut_in not in HDV_CUT_IN:
-        raise ValueError(f"hdv_cut_in must be 'all', 'ahead' or 'none', got {hdv_cut_in!r}")
+        raise ValueError(f"hdv_cut_in must be one of {list(HDV_CUT_IN)}, got {hdv_cut_in!r}")
     chosen = np.asarray(actions)
     if chosen.shape != (n_cavs,):
         raise ValueError(f"actions must have shape ({n_cavs},), one per CAV; got {chosen.shape}")
@@ -158,7 +161,8 @@ def shield(state: VehicleState, n_cavs: int, actions, can_change: np.ndarray, st
                        for fj, tj, xj, vj, lj in decided
                        if tj == to or (to != lane and fj == to and tj == lane)):
                 continue
-            if hdv_cut_in != "none" and to != lane and not all(  # rule 2c
+            cut_in = hdv_cut_in != "none" and to != lane and not (hdv_cut_in == "ahead_left" and to > lane)
+            if cut_in and not all(  # rule 2c
                     pair_safe(x_new, v_new, length, xs[k] + vs[k] * dt, vs[k], lengths[k], dt, decel)
                     for k in np.flatnonzero(hdv & (lanes == 2 * to - lane)).tolist()
                     if hdv_cut_in == "all" or xs[k] + vs[k] * dt >= x_new):

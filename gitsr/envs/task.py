@@ -405,10 +405,12 @@ class SumoTask(gym.Env):
             info["metrics"] = self.episode_metrics()
         return self._observe(), float(reward), terminated, truncated, info
 
-    def _shield(self, action: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    def _shield(self, action: list[int], hdv_cut_in: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``cav_safety="shield"``: the joint action made safe (executed actions, which were replaced). A CAV
         whose back is still in the junction it just left changes no lane here: the change would leave its back
-        in the old lane, unseen there (the state puts a vehicle in the row of its front)."""
+        in the old lane, unseen there (the state puts a vehicle in the row of its front). ``hdv_cut_in``: rule
+        2c's HDVs, the env's ``shield_hdv_cut_in`` unless given (a diagnosis asking what another rule would do;
+        reads SUMO, changes nothing)."""
         from gitsr.envs.shield import shield
 
         can_change = self._can_change()
@@ -420,7 +422,8 @@ class SumoTask(gym.Env):
                 if mask is not None:  # as action_mask's rule 1 for this can_change
                     mask[i, [compose(lat, lon) for lat in (LAT_LEFT, LAT_RIGHT) for lon in range(N_LON)]] = 0
         return shield(self._state, self.n_cavs, action, can_change, self.step_length, self.config.accel, self.config.decel,
-                      self.network.v_max, mask=mask, hdv_cut_in=self.config.shield_hdv_cut_in,
+                      self.network.v_max, mask=mask,
+                      hdv_cut_in=self.config.shield_hdv_cut_in if hdv_cut_in is None else hdv_cut_in,
                       follower_gap=self.config.follower_gap)
 
     def _observe(self) -> dict[str, np.ndarray]:

@@ -105,12 +105,26 @@ def test_rule_2c_counts_the_hdvs_two_lanes_over_it_is_told_to(hdv_x, cut_in, kep
     assert executed.tolist() == [compose(R_, KEEPV) if kept else compose(K_, KEEPV)] and replaced.tolist() == [not kept]
 
 
+@pytest.mark.parametrize("change, cut_in, kept", [
+    # CAV in lane 2 changing right into lane 1, an HDV 1 m ahead in lane 0: a cut-in to the left, counted by both
+    ("right", "ahead", False), ("right", "ahead_left", False),
+    # CAV in lane 1 changing left into lane 2, an HDV 1 m ahead in lane 3: a cut-in to the right, only by "ahead"
+    ("left", "ahead", False), ("left", "ahead_left", True),
+])
+def test_ahead_left_counts_only_the_hdvs_that_would_cut_in_to_the_left(change, cut_in, kept):
+    lat, cav_lane, hdv_lane = (R_, 2, 0) if change == "right" else (L_, 1, 3)
+    s = scene((100.0, 20.0, cav_lane), (101.0, 20.0, hdv_lane))
+    executed, replaced = shield(s, 1, np.array([compose(lat, KEEPV)]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX,
+                                hdv_cut_in=cut_in)
+    assert executed.tolist() == [compose(lat, KEEPV) if kept else compose(K_, KEEPV)] and replaced.tolist() == [not kept]
+
+
 def test_without_rule_2c_the_target_lane_still_blocks_a_change():
     s = scene((100.0, 20.0, 2), (101.0, 20.0, 1))  # beside it in the target lane: the mask refuses the change
     executed, _ = shield(s, 1, np.array([compose(R_, KEEPV)]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX,
                          hdv_cut_in="none")
     assert executed.tolist() == [compose(K_, KEEPV)]
-    with pytest.raises(ValueError, match="hdv_cut_in must be 'all', 'ahead' or 'none', got True"):
+    with pytest.raises(ValueError, match="hdv_cut_in must be one of \\['all', 'ahead', 'ahead_left', 'none'\\], got True"):
         shield(s, 1, np.array([0]), np.ones((1, 3), bool), DT, ACCEL, DECEL, VMAX, hdv_cut_in=True)
 
 

@@ -5,11 +5,28 @@ from . import load_script
 
 def test_the_failure_trace_table_averages_cavs_and_skips_those_with_no_vehicle_beside():
     module = load_script("failure_trace")
-    row = {"steps": 10, "speed": 8.0, "beside": 20.0, "allowed": 0.0, "chose": 0.3, "refused": 0.1, "accelerate": 0.2,
-           "decelerate": 0.6}
+    row = {"steps": 10, "speed": 8.0, "beside": 20.0, "allowed": 0.0, "chose": 0.3, "refused": 0.1, "refused_2c": 0.05,
+           "accelerate": 0.2, "decelerate": 0.6}
     results = {"succeeded": [dict(row, speed=18.0, beside=float("nan"), allowed=0.5)],
                "failed": [row, dict(row, steps=20, speed=6.0, beside=22.0)]}
     lines = module.table(results, 100.0).splitlines()
-    assert lines[2] == "| succeeded | 1 | 10.0 | 18.0 | nan | 0.50 | 0.30 | 0.10 | 0.20 | 0.60 |"  # nobody beside: no speed
-    assert lines[3] == "| failed | 2 | 15.0 | 7.0 | 21.0 | 0.00 | 0.30 | 0.10 | 0.20 | 0.60 |"
-    assert module.table({"succeeded": [], "failed": []}, 50.0).splitlines()[2] == "| succeeded | 0 |" + " - |" * 8
+    # nobody beside: no speed
+    assert lines[2] == "| succeeded | 1 | 10.0 | 18.0 | nan | 0.50 | 0.30 | 0.10 | 0.05 | 0.20 | 0.60 |"
+    assert lines[3] == "| failed | 2 | 15.0 | 7.0 | 21.0 | 0.00 | 0.30 | 0.10 | 0.05 | 0.20 | 0.60 |"
+    assert module.table({"succeeded": [], "failed": []}, 50.0).splitlines()[2] == "| succeeded | 0 |" + " - |" * 9
+
+
+def test_the_trace_asks_the_shield_without_rule_2c_on_a_real_checkpoint(tmp_path):
+    """Two merge episodes of a briefly trained driver policy (shielded): every CAV record has the new column, never
+    more than the refusals it is a part of."""
+    from tests import cli
+
+    run = cli.gitsr("fit", "--config", "driver", "--data.env_id", "gitsr/HighwayMerge-v0", "--trainer.max_epochs=2",
+                    "--data.warmup_steps=16", "--data.batch_size=8", "--data.buffer_size=100",
+                    "--trainer.enable_progress_bar=false", "--trainer.logger=false",
+                    f"--trainer.default_root_dir={tmp_path}", "--trainer.callbacks+=gitsr.rl.checkpoint.EpisodeCheckpoint",
+                    f"--trainer.callbacks.dirpath={tmp_path / 'ck'}", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    out = load_script("failure_trace").trace(str(tmp_path / "ck" / "last.ckpt"), 5000, 2, 100.0, 40.0, {})
+    rows = out["succeeded"] + out["failed"]
+    assert rows and all(0.0 <= r["refused_2c"] <= r["refused"] <= r["chose"] for r in rows)

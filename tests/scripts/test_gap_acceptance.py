@@ -42,3 +42,14 @@ def test_sumos_changes_are_refused_for_the_follower_less_often_under_the_idm_rul
     assert by_follower(idm) < by_follower(brake)
     # the env's mask itself judged by the rule (not only the script's own figure of the need)
     assert sum(r["allowed"] for r in idm) > sum(r["allowed"] for r in brake)
+
+
+def test_the_hdvs_changes_are_counted_by_direction_on_the_merge_task():
+    """SUMO's driver on 3 merge episodes: the ramp's HDVs must change left onto the main road, so there are left
+    changes; the counts cover the HDV-steps watched, and counting them changes nothing of the CAVs' records."""
+    module = load_script("gap_acceptance")
+    counts: dict[str, int] = {}
+    with_hdvs = module.changes("gitsr/HighwayMerge-v0", 5000, 3, {}, counts)
+    assert counts["hdv_steps"] > 0 and counts.get("left", 0) > 0
+    assert counts.get("left", 0) + counts.get("right", 0) < counts["hdv_steps"]
+    assert with_hdvs == module.changes("gitsr/HighwayMerge-v0", 5000, 3, {})
