@@ -94,6 +94,7 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
                      "beside": b["beside"] / b["beside_steps"] if b["beside_steps"] else float("nan"),
                      "allowed": b["allowed"] / b["steps"], "chose": b["chose"] / b["steps"],
                      "refused": b["refused"] / b["steps"], "refused_2c": b["refused_2c"] / b["steps"],
+                     "refused_steps": b["refused"], "refused_2c_steps": b["refused_2c"],
                      "accelerate": b["accelerate"] / b["steps"],
                      "decelerate": b["decelerate"] / b["steps"]})
     finally:
@@ -123,6 +124,10 @@ def table(results: dict[str, list[dict[str, float]]], window: float) -> str:
                      f"{means['refused_2c']:.2f} | "
                      f"{means['accelerate']:.2f} | "
                      f"{means['decelerate']:.2f} |")
+    counts = [f"{outcome} {sum(r.get('refused_steps', 0) for r in rows)} ({sum(r.get('refused_2c_steps', 0) for r in rows)})"
+              for outcome, rows in results.items()]
+    lines += ["", "Steps on which the shield refused a chosen change toward the goal (of them, kept when the shield is "
+                  "asked again with rule 2c off for every CAV): " + ", ".join(counts) + "."]
     return "\n".join(lines) + "\n"
 
 

@@ -19,7 +19,7 @@
 #     (up to 15 / (1 - 0.98) = 750), with the learner's reward_scale 0.1, which keeps the Q-values (and the TD
 #     errors, for the Huber loss) on the scale of a success term of 100 and leaves the optimal policy as it is;
 #   - 1000 training episodes (a third of the paper's 3000).
-# docs/results.md §7.7-7.11: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
+# docs/results.md §7.7-7.12: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
 # 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 the success term; v4 the
 # MADQN feature-list branch instead of GITSR's grid Transformer and graph branches (recipes/driver_v4.yaml, the
 # base of the experiments that ran it); v5 its fixed-width form; v6 v5 with follower_gap: idm (§7.11); v7 (this)

@@ -62,7 +62,8 @@ def test_relations_are_checked_in_the_configuration():
     with pytest.raises(ValueError, match="shield_hdv_cut_in='ahead' is a rule of the shield: it needs "
                                          "cav_safety='shield', got cav_safety='off'"):
         TaskConfig(shield_hdv_cut_in="ahead")
-    with pytest.raises(ValueError, match=r"shield_hdv_cut_in must be one of \['ahead', 'all', 'none'\], got False"):
+    with pytest.raises(ValueError,
+                       match=r"shield_hdv_cut_in must be one of \['ahead', 'ahead_left', 'all', 'none'\], got False"):
         TaskConfig(cav_safety="shield", shield_hdv_cut_in=False)
     assert TaskConfig(cav_safety="shield", shield_hdv_cut_in="none").shield_hdv_cut_in == "none"
     # replacing a field checks the whole configuration again

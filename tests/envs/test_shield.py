@@ -280,3 +280,24 @@ def test_the_envs_shield_without_a_mask_in_the_observation_judges_by_the_env_fol
         if terminated or truncated:
             break
     assert differed, "the two rules never answered otherwise: the test saw nothing"
+
+
+def test_the_envs_shield_can_be_asked_with_another_rule_2c_and_changes_nothing(make_env):
+    """A CAV in lane 2 changing right beside an HDV in lane 0 1 m ahead: the env's shield (rule 2c for HDVs ahead)
+    refuses it; asked with rule 2c off it keeps it; asking moves nothing, and the step executes the env's own rule."""
+    from gitsr.envs import Departure
+
+    env = make_env(n_cavs=1, n_hdvs=1, cav_exits=[2], action_mask=True, cav_safety="shield", shield_hdv_cut_in="ahead")
+    env.reset(seed=0, options={"departures": [Departure("cav", 0, lane=2, x=100.0, speed=20.0),
+                                              Departure("hdv", 0, lane=0, x=101.0, speed=20.0)]})
+    task = env.unwrapped
+    change = compose(2, 1)  # change right, keep the speed
+    before = (task._state.x.copy(), task._state.lane.copy(), task._mask.copy(), task.sumo.simulation.getTime())
+    assert task._shield([change])[0].tolist() == [compose(1, 1)]  # refused: keep the lane
+    assert task._shield([change], hdv_cut_in="none")[0].tolist() == [change]
+    assert task._shield([change], hdv_cut_in="ahead_left")[0].tolist() == [compose(1, 1)]  # a cut-in to the left
+    after = (task._state.x, task._state.lane, task._mask, task.sumo.simulation.getTime())
+    for b, a in zip(before, after):
+        np.testing.assert_array_equal(b, a)
+    _, _, _, _, info = env.step(np.array([change]))
+    assert info["executed_action"].tolist() == [compose(1, 1)]

@@ -14,6 +14,9 @@ def test_the_failure_trace_table_averages_cavs_and_skips_those_with_no_vehicle_b
     assert lines[2] == "| succeeded | 1 | 10.0 | 18.0 | nan | 0.50 | 0.30 | 0.10 | 0.05 | 0.20 | 0.60 |"
     assert lines[3] == "| failed | 2 | 15.0 | 7.0 | 21.0 | 0.00 | 0.30 | 0.10 | 0.05 | 0.20 | 0.60 |"
     assert module.table({"succeeded": [], "failed": []}, 50.0).splitlines()[2] == "| succeeded | 0 |" + " - |" * 9
+    counted = {"succeeded": [dict(row, refused_steps=2, refused_2c_steps=1)],
+               "failed": [dict(row, refused_steps=3, refused_2c_steps=3), dict(row, refused_steps=4, refused_2c_steps=0)]}
+    assert module.table(counted, 100.0).splitlines()[-1].endswith("for every CAV): succeeded 2 (1), failed 7 (3).")
 
 
 def test_the_trace_asks_the_shield_without_rule_2c_on_a_real_checkpoint(tmp_path):

@@ -1,4 +1,4 @@
-# Issue 17: candidate v7 = v6 (recipes/driver.yaml) with the nearest-vehicle feature list's lanes taken relative to
+# Issue 17: candidate v7 = v6 (recipes/driver.yaml before §7.12) with the nearest-vehicle feature list's lanes taken relative to
 # each vehicle (recipes/madqn_nearest_lanes.yaml: gitsr.models.NearestFeatureBranch, lanes: relative): every row of
 # N keeps the headways of its own lane and the lanes beside it instead of one headway pair per lane of the road.
 # Why: v6's input width follows the lane count, so it cannot run on a road with another lane count, one of the
