@@ -39,6 +39,20 @@ def _nearest(present: np.ndarray, x: np.ndarray, lane: np.ndarray, i: int, row: 
     return follower, leader
 
 
+def _where(sumo: Any, vid: str) -> tuple[str, int]:
+    """A vehicle's SUMO edge and lane index."""
+    return sumo.vehicle.getRoadID(vid), sumo.vehicle.getLaneIndex(vid)
+
+
+def _changed(sumo: Any, live: set[str], vid: str, before: tuple[str, int]) -> int:
+    """``+1`` (left) or ``-1`` (right) where ``vid`` changed lanes since ``before`` (its :func:`_where` then) on the
+    same edge, else ``0`` (no change, gone, or on another edge, where lane indices do not compare)."""
+    if vid not in live:
+        return 0
+    road, index = _where(sumo, vid)
+    return 0 if road != before[0] or index == before[1] else (1 if index > before[1] else -1)
+
+
 def changes(env_id: str, seed: int, episodes: int, env_kwargs: dict[str, Any],
             hdv_counts: dict[str, int] | None = None) -> list[dict[str, Any]]:
     """One record per lane change SUMO's driver made for a CAV over ``episodes`` episodes from ``seed``; the HDVs'
@@ -63,33 +77,28 @@ def changes(env_id: str, seed: int, episodes: int, env_kwargs: dict[str, Any],
                 before = {}
                 for i in np.flatnonzero(state.present[:n]):
                     vid = task._ids[i]
-                    before[i] = (sumo.vehicle.getRoadID(vid), sumo.vehicle.getLaneIndex(vid), int(state.lane[i]),
-                                 float(state.x[i]), float(state.v[i]), float(state.length[i]))
+                    before[i] = (_where(sumo, vid), int(state.lane[i]), float(state.x[i]), float(state.v[i]),
+                                 float(state.length[i]))
                 hdvs = {}
                 if hdv_counts is not None:
                     for k in np.flatnonzero(state.present[n:]) + n:
-                        vid = task._ids[k]
-                        hdvs[vid] = (sumo.vehicle.getRoadID(vid), sumo.vehicle.getLaneIndex(vid))
+                        hdvs[task._ids[k]] = _where(sumo, task._ids[k])
                 present, xs, vs, lanes, lengths = (state.present.copy(), state.x.copy(), state.v.copy(),
                                                    state.lane.copy(), state.length.copy())
                 obs, _, terminated, truncated, _ = env.step(action)
                 live = set(sumo.vehicle.getIDList())
                 if hdv_counts is not None:
                     hdv_counts["hdv_steps"] = hdv_counts.get("hdv_steps", 0) + len(hdvs)
-                    for vid, (road, index) in hdvs.items():
-                        if vid in live and sumo.vehicle.getRoadID(vid) == road:
-                            new = sumo.vehicle.getLaneIndex(vid)
-                            if new != index:
-                                side = "left" if new > index else "right"
-                                hdv_counts[side] = hdv_counts.get(side, 0) + 1
-                for i, (road, index, row, x, v, length) in before.items():
-                    vid = task._ids[i]
-                    if vid not in live or sumo.vehicle.getRoadID(vid) != road:
+                    for vid, where in hdvs.items():
+                        side = _changed(sumo, live, vid, where)
+                        if side:
+                            key = "left" if side > 0 else "right"
+                            hdv_counts[key] = hdv_counts.get(key, 0) + 1
+                for i, (where, row, x, v, length) in before.items():
+                    side = _changed(sumo, live, task._ids[i], where)
+                    if not side:
                         continue
-                    new = sumo.vehicle.getLaneIndex(vid)
-                    if new == index:
-                        continue
-                    lat = LAT_LEFT if new > index else LAT_RIGHT
+                    lat = LAT_LEFT if side > 0 else LAT_RIGHT
                     allowed = bool(mask[i, [compose(lat, lon) for lon in range(N_LON)]].any())
                     target = row + (1 if lat == LAT_LEFT else -1)
                     f, ld = _nearest(present, xs, lanes, i, target)
