@@ -5,7 +5,7 @@
 # own reward: nothing is selected in issue 18, so its evaluation is the test range's. The four ablations, and the
 # ablation pairs, are experiments/strong_third_merge.yaml (a third of the budget, every recipe there).
 #   gitsr experiment --config experiments/strong_merge.yaml && gitsr report runs/experiments/strong_merge
-# Ran so far (docs/results.md §8.4-8.5, copies of this file with recipes and seeds cut): madqn seeds 0-7 (0-4 again as experiments/driver4_merge.yaml, the same configuration: the same test results), madqn_transformer seeds 0-7 (seed 0 again, its first run's folders lost), gitsr seeds 5-7 (seeds 0-4: v3's trials of §7.8 are its configuration). Next: seeds 8-9 of all three (§8.1's power for the success claims).
+# Ran so far (docs/results.md §8.4-8.5, copies of this file with recipes and seeds cut): madqn seeds 0-9 (0-4 again as experiments/driver4_merge.yaml, the same configuration: the same test results), madqn_transformer seeds 0-9 (seed 0 again, its first run's folders lost), gitsr seeds 5-9 (seeds 0-4: v3's trials of §7.8 are its configuration). 10 seeds a side: §8.1's power for the success claims; every evaluation file is in docs/results/strong_merge/test7000/.
 name: strong_merge
 base: driver_v4
 take: [model.q_network.init_args.branches]
