@@ -299,5 +299,9 @@ def test_the_envs_shield_can_be_asked_with_another_rule_2c_and_changes_nothing(m
     after = (task._state.x, task._state.lane, task._mask, task.sumo.simulation.getTime())
     for b, a in zip(before, after):
         np.testing.assert_array_equal(b, a)
+    road = task.sumo.vehicle.getRoadID("cav0")
+    assert task.sumo.vehicle.getLaneIndex("cav0") == 2
     _, _, _, _, info = env.step(np.array([change]))
     assert info["executed_action"].tolist() == [compose(1, 1)]
+    # judged by SUMO's lane index after the step, on the same edge: the CAV kept its lane
+    assert (task.sumo.vehicle.getRoadID("cav0"), task.sumo.vehicle.getLaneIndex("cav0")) == (road, 2)
