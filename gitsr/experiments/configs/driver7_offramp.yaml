@@ -9,7 +9,7 @@
 # range no run has looked at (11000-11099).
 #   gitsr experiment --config experiments/driver7_offramp.yaml
 name: driver7_offramp
-base: driver
+base: driver_v7
 take: [model.q_network.init_args.branches]
 recipes: [madqn_nearest_lanes]
 seeds: [0, 1, 2, 3, 4]

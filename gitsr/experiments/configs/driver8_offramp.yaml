@@ -10,7 +10,7 @@
 # once on a test range no run has looked at (12000-12099).
 #   gitsr experiment --config experiments/driver8_offramp.yaml
 name: driver8_offramp
-base: driver
+base: driver_v7
 take: [model.q_network.init_args.branches]
 recipes: [madqn_nearest_lanes]
 seeds: [0, 1, 2, 3, 4]

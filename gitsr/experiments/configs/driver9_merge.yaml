@@ -14,7 +14,7 @@
 # (12000-12099, which v8 left unseen).
 #   gitsr experiment --config experiments/driver9_merge.yaml
 name: driver9_merge
-base: driver
+base: driver_v7
 take: [model.q_network.init_args.branches]
 recipes: [madqn_nearest_lanes]
 seeds: [0, 1, 2, 3, 4]
