@@ -20,13 +20,13 @@
 #     errors, for the Huber loss) on the scale of a success term of 100 and leaves the optimal policy as it is;
 #   - 2000 training episodes (two thirds of the paper's 3000), epsilon decaying over the first 60000 training env
 #     steps (about 1000 episodes) to 0.01: with the mask and the shield a random action is a safe one.
-# docs/results.md §7.7-7.12: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
+# docs/results.md §7.7-7.14: v1 (§7.2) stored the executed actions, had no route mask, all of rule 2c and w_success
 # 100; v2 added the route mask, rule 2c for HDVs ahead only and the chosen actions; v3 the success term; v4 the
 # MADQN feature-list branch instead of GITSR's grid Transformer and graph branches (recipes/driver_v4.yaml, the
-# base of the experiments that ran it); v5 its fixed-width form; v6 v5 with follower_gap: idm (§7.11); v7 (this)
+# base of the experiments that ran it); v5 its fixed-width form; v6 v5 with follower_gap: idm (§7.11); v7
 # v6 with the feature list's lanes relative to each vehicle (lanes: relative), chosen on the validation range
 # (§7.12; recipes/driver_v7.yaml, the base of the experiments that ran it); v9 (this) v7 trained for 2000 episodes,
-# exploring for longer (§7.14).
+# exploring for longer (§7.14; v8, §7.13, was not chosen).
 #   gitsr fit --config driver                                        # the off-ramp task
 #   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
 # Score it under a task's own reward, as chosen on validation (§7.9: with route_commit 80 m, a policy-only layer it

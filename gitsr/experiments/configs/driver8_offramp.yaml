@@ -1,4 +1,4 @@
-# Issue 17: candidate v8 = v7 (recipes/driver.yaml) with the shield's rule 2c counting only the HDVs ahead that would
+# Issue 17: candidate v8 = v7 (recipes/driver_v7.yaml, recipes/driver.yaml until §7.14) with the shield's rule 2c counting only the HDVs ahead that would
 # cut in by a change to the left (env argument shield_hdv_cut_in: ahead_left, for a CAV's change to the right).
 # Why: v7's merge failures are ramp CAVs whose merges the shield refused, 34 of 35 such refusals kept with rule 2c
 # off (an HDV two lanes to the left, ahead, predicted to change right into the target lane; scripts/failure_trace.py,

@@ -1,4 +1,4 @@
-# Issue 17: candidate v9 = v7 (recipes/driver.yaml) trained for 2000 episodes instead of 1000 (the bar allows 3000), exploring for longer:
+# Issue 17: candidate v9 = v7 (recipes/driver_v7.yaml, recipes/driver.yaml until §7.14) trained for 2000 episodes instead of 1000 (the bar allows 3000), exploring for longer:
 # epsilon decays over 60000 training env steps to 0.01 (v7: over 6000 to 0.001, about its first 100 episodes;
 # an episode is about 57 env steps under SUMO's driver), so about the first half of the 2000 episodes.
 # Why: on both tasks what still misses the bar is a choice the policy makes, not what its layers allow: on the
