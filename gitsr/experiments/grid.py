@@ -100,9 +100,11 @@ class ExperimentConfig:
         checkpoint_every: training episodes between the ``last.ckpt`` a retry resumes from (default ``10``).
         max_retries: retries of a failed trial (a lost node's trials are retried as often).
         validation: :class:`gitsr.rl.Validation` arguments for every trial (``every_n_episodes``, ``episodes``,
-            ``seed``, ``monitor``, ``mode``, ``save_best``, ``env_kwargs``): held-out greedy episodes during
-            training, each validation's means appended to the trial's ``validation.jsonl`` (held-out learning
-            curves: ``scripts/sample_efficiency.py``) and ``best.ckpt`` beside ``last.ckpt``. The
+            ``seed``, ``monitor``, ``mode``, ``save_best``, ``save_each``, ``env_kwargs``): held-out greedy episodes
+            during training, each validation's means appended to the trial's ``validation.jsonl`` (held-out learning
+            curves: ``scripts/sample_efficiency.py``) and ``best.ckpt`` beside ``last.ckpt`` (with ``save_each``,
+            every validation's ``episode-<e>.ckpt`` too; a retry resumed on another node has only those its own
+            attempt saved). The
             trial's evaluation scores ``last.ckpt`` unless ``eval_checkpoint`` says otherwise (default ``None``:
             no validation during training).
         eval_checkpoint: which checkpoint of a trial is evaluated: ``"last"`` (default, the end of training) or

@@ -43,6 +43,10 @@ class Validation(L.Callback):
             ``mean_speed`` or ``return``.
         mode: ``"max"`` (default) or ``"min"``.
         save_best: keep ``best.ckpt`` (default ``True``).
+        save_each: also keep each validation's training state as ``episode-<e>.ckpt`` (``e`` the training
+            episodes done, five digits) beside it, so that where to stop can be chosen afterwards on a larger
+            validation range: the checkpoint of episode ``e`` is what the same run with ``max_epochs: e`` ends
+            with (default ``False``).
         env_kwargs: env arguments on top of the training env's (default none: the training env's own).
         dirpath: folder of ``best.ckpt`` (default: the run's ``checkpoints/``, where ``last.ckpt`` is).
         log_file: also append each validation's means to this JSON-lines file, one line
@@ -54,7 +58,7 @@ class Validation(L.Callback):
 
     def __init__(self, every_n_episodes: int = 50, episodes: int = 10, seed: int = VALIDATION_SEED,
                  monitor: str = "success_rate", mode: str = "max", save_best: bool = True,
-                 env_kwargs: dict[str, Any] | None = None, dirpath: str | None = None,
+                 save_each: bool = False, env_kwargs: dict[str, Any] | None = None, dirpath: str | None = None,
                  log_file: str | None = None) -> None:
         from gitsr.evaluation import check_seeds
 
@@ -80,7 +84,7 @@ class Validation(L.Callback):
         if mode not in ("max", "min"):
             raise ValueError(f"Validation mode must be 'max' or 'min', got {mode!r}")
         self.every_n_episodes, self.episodes, self.seed = every_n_episodes, episodes, seed
-        self.monitor, self.mode, self.save_best = monitor, mode, save_best
+        self.monitor, self.mode, self.save_best, self.save_each = monitor, mode, save_best, save_each
         self.log_file = log_file
         self.env_kwargs, self.dirpath = dict(env_kwargs or {}), dirpath
         self.best = -math.inf if mode == "max" else math.inf  #: the best ``monitor`` value so far
@@ -142,6 +146,8 @@ class Validation(L.Callback):
             self.best, self.best_episode = value, done
             if self.save_best:
                 trainer.save_checkpoint(os.path.join(self._folder(trainer), "best.ckpt"), weights_only=False)
+        if self.save_each:
+            trainer.save_checkpoint(os.path.join(self._folder(trainer), f"episode-{done:05d}.ckpt"), weights_only=False)
         if self.log_file is not None:  # after best.ckpt: a reader of the line finds the checkpoint of it in place
             with open(self.log_file, "a") as f:
                 f.write(json.dumps({"episode": done, **{f"val/{k}": v for k, v in self.last.items()}}) + "\n")

@@ -44,3 +44,32 @@ def test_bad_arguments_are_refused(kwargs, message):
 def test_a_validation_on_a_test_range_warns():
     with pytest.warns(UserWarning, match=r"overlap the test range\(s\) \['0-49'\]"):
         Validation(seed=40, episodes=20)
+
+
+def test_save_each_keeps_every_validations_checkpoint(tmp_path):
+    run = fit(tmp_path, "--trainer.callbacks+=gitsr.rl.Validation", "--trainer.callbacks.every_n_episodes=2",
+              "--trainer.callbacks.episodes=2", "--trainer.callbacks.monitor=return",
+              "--trainer.callbacks.save_each=true", f"--trainer.callbacks.log_file={tmp_path / 'val.jsonl'}",
+              episodes=3)
+    folder = run / "checkpoints"
+    assert sorted(p.name for p in folder.glob("episode-*.ckpt")) == ["episode-00002.ckpt", "episode-00003.ckpt"]
+    lines = [json.loads(line) for line in (tmp_path / "val.jsonl").read_text().splitlines()]
+    for line in lines:  # each checkpoint is the policy its validation scored: evaluate gives the same return
+        path = folder / f"episode-{line['episode']:05d}.ckpt"
+        out = gitsr("evaluate", "--checkpoint", str(path), "--episodes", "2", "--seed", "5000", cwd=tmp_path)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert json.loads(out.stdout)["metrics"]["return"]["mean"] == pytest.approx(line["val/return"])
+    # the last one is the end of training: the same weights as last.ckpt
+    import torch
+
+    end, _ = load_module(folder / "episode-00003.ckpt")
+    last, _ = load_module(folder / "last.ckpt")
+    for (name, a), (_, b) in zip(end.state_dict().items(), last.state_dict().items()):
+        assert torch.equal(a, b), name
+
+
+def test_without_save_each_no_episode_checkpoint_is_kept(tmp_path):
+    run = fit(tmp_path, "--trainer.callbacks+=gitsr.rl.Validation", "--trainer.callbacks.every_n_episodes=2",
+              "--trainer.callbacks.episodes=1", episodes=2)
+    assert (run / "checkpoints" / "best.ckpt").is_file()
+    assert not list((run / "checkpoints").glob("episode-*.ckpt"))
