@@ -2,7 +2,8 @@
 with and without the shield, on one range of evaluation seeds; then tabulate, with a failure analysis.
 
 Issue 17's report (docs/results.md §7) comes from this script: the experiment picks nothing here, it only
-evaluates every trial's ``checkpoints/last.ckpt`` (``--checkpoint best``: its ``best.ckpt``) once per setting
+evaluates every trial's ``checkpoints/last.ckpt`` (``--checkpoint best``: its ``best.ckpt``; ``selected``: the one
+``scripts/select_checkpoints.py`` chose) once per setting
 on the seeds given (the test range).
 
     python scripts/evaluate_settings.py runs/experiments/driver_offramp --seed 7000 --episodes 100 \
@@ -55,6 +56,14 @@ ABSENT = 5
 #: safety layer, its training reward) and where files go; what is left (the traffic) is the references' task too
 NOT_FOR_REFERENCES = (*POLICY_ONLY, "cav_safety", "shield_hdv_cut_in", "follower_gap", "w_success", "w_route", "route_gamma",
                       "route_horizon", "network_cache", "render_mode", "sumo_backend")
+
+
+def checkpoint_name(name: str) -> str:
+    """``--checkpoint``: a file name in a trial's ``checkpoints/``, without ``.ckpt`` and without a path."""
+    if not name or not all(c.isalnum() or c in "-_" for c in name):
+        raise argparse.ArgumentTypeError(f"a checkpoint name such as last, best, selected or episode-01500 (letters, "
+                                         f"digits, - and _ only, no .ckpt), got {name!r}")
+    return name
 
 
 def slug(text: str) -> str:
@@ -291,8 +300,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--references", nargs="*", choices=REFERENCES, default=list(REFERENCES),
                         help="the reference policies to run beside (default all)")
-    parser.add_argument("--checkpoint", choices=("last", "best"), default="last",
-                        help="each trial's last.ckpt (default) or best.ckpt (an experiment's validation kept it)")
+    parser.add_argument("--checkpoint", type=checkpoint_name, default="last",
+                        help="each trial's checkpoints/<name>.ckpt: last (default), best (an experiment's validation "
+                             "kept it), selected (scripts/select_checkpoints.py chose it) or episode-<e>")
     parser.add_argument("--settings", type=json.loads, default=None,
                         help="a JSON object, name -> env arguments, instead of the built-in settings")
     args = parser.parse_args(argv)

@@ -1,0 +1,81 @@
+"""scripts/select_checkpoints.py: the early-stopping rule on hand-made means with known answers, and one real
+selection over a tiny trained run's kept checkpoints (SUMO)."""
+
+import json
+import shutil
+
+import pytest
+
+from tests.test_training import fit
+
+from . import load_script
+
+
+@pytest.fixture(scope="module")
+def script():
+    return load_script("select_checkpoints")
+
+
+def m(success, speed, collisions=0.0):
+    return {"success_rate": success, "collisions": collisions, "mean_speed": speed, "return": 0.0}
+
+
+def test_the_fastest_eligible_checkpoint_is_chosen(script):
+    means = {1000: m(0.90, 21.0), 1100: m(0.995, 18.5), 1200: m(1.0, 18.9), 1300: m(1.0, 18.2)}
+    assert script.choose(means, 0.995, 0.01) == 1200  # 1000 is faster but fails too often
+    # collisions over the limit make a checkpoint ineligible, however fast and successful
+    means[1200] = m(1.0, 18.9, collisions=0.02)
+    assert script.choose(means, 0.995, 0.01) == 1100
+    # a tie in speed: the later checkpoint
+    assert script.choose({1000: m(1.0, 18.0), 1100: m(1.0, 18.0)}, 0.995, 0.01) == 1100
+
+
+def test_with_none_eligible_the_last_checkpoint_is_chosen(script):
+    assert script.choose({1000: m(0.9, 21.0), 2000: m(0.98, 18.0), 1500: m(0.97, 19.0)}, 0.995, 0.01) == 2000
+
+
+def test_bad_means_are_refused(script):
+    with pytest.raises(ValueError, match="no checkpoint"):
+        script.choose({}, 0.995, 0.01)
+    with pytest.raises(ValueError, match=r"episode 1100: \['mean_speed'\]"):
+        script.choose({1000: m(1.0, 18.0), 1100: m(1.0, float("nan"))}, 0.995, 0.01)
+
+
+def test_an_experiment_without_kept_checkpoints_is_refused(script, tmp_path):
+    (tmp_path / "trials" / "x-seed0" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "trials" / "x-seed0" / "checkpoints" / "last.ckpt").write_bytes(b"")
+    with pytest.raises(SystemExit, match="save_each: true"):
+        script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {}, 0, ())
+
+
+def test_evaluate_settings_refuses_a_checkpoint_path():
+    import argparse
+
+    es = load_script("evaluate_settings")
+    assert es.checkpoint_name("episode-01500") == "episode-01500"
+    for bad in ("../last", "last.ckpt", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="a checkpoint name"):
+            es.checkpoint_name(bad)
+
+
+def test_a_selection_over_a_trained_runs_checkpoints(script, tmp_path):
+    run = fit(tmp_path / "fit", "--trainer.callbacks+=gitsr.rl.Validation", "--trainer.callbacks.every_n_episodes=1",
+              "--trainer.callbacks.episodes=1", "--trainer.callbacks.save_each=true", episodes=2)
+    trial = tmp_path / "exp" / "trials" / "quick-seed0"
+    shutil.copytree(run / "checkpoints", trial / "checkpoints")
+    out = tmp_path / "out"
+    assert script.main([str(tmp_path / "exp"), "--seed", "5000", "--episodes", "2", "--output", str(out), "--from", "2",
+                        "--min-success", "0", "--references", "keep", "--jobs", "1", "--env-kwargs", '{"n_hdvs": 3}']) == 0
+    selection = json.loads((out / "selection.json").read_text())
+    entry = selection["trials"]["quick-seed0"]
+    assert list(entry["checkpoints"]) == ["2"]  # --from 2: episode 1's checkpoint is not considered
+    assert entry["chosen"] == 2  # min-success 0: the only one is eligible
+    evaluated = json.loads((out / "quick-seed0--episode-00002.json").read_text())
+    assert len(evaluated["per_episode"]) == 2 and evaluated["env_kwargs"]["n_hdvs"] == 3
+    assert entry["checkpoints"]["2"]["mean_speed"] == pytest.approx(
+        sum(e["mean_speed"] for e in evaluated["per_episode"]) / 2)
+    chosen = trial / "checkpoints" / "selected.ckpt"
+    assert chosen.read_bytes() == (trial / "checkpoints" / "episode-00002.ckpt").read_bytes()
+    assert "keep" in selection["references"]
+    assert json.loads((out / "keep.json").read_text())["env_kwargs"]["n_hdvs"] == 3  # the same traffic
+    assert "| quick-seed0 | **2** |" in (out / "selection.md").read_text()
