@@ -79,6 +79,9 @@ class Validation(L.Callback):
             warnings.warn(f"Validation seeds {seed}..{seed + episodes - 1} overlap the test range(s) {overlap} that "
                           "docs/results.md reports on: a best.ckpt chosen there is not judged on held-out episodes",
                           UserWarning, stacklevel=2)
+        for name, flag in (("save_best", save_best), ("save_each", save_each)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"Validation {name} must be true or false, got {flag!r}")
         if monitor not in self.METRICS:
             raise ValueError(f"Validation monitor must be one of {list(self.METRICS)}, got {monitor!r}")
         if mode not in ("max", "min"):

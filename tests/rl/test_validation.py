@@ -35,6 +35,8 @@ def test_a_fit_validates_every_k_episodes_and_keeps_the_best(tmp_path):
     ({"seed": 2**30 - 1, "episodes": 2}, r"must lie in \[0, 2\*\*30\)"),
     ({"monitor": "speed"}, "monitor must be one of"),
     ({"mode": "best"}, "mode must be 'max' or 'min'"),
+    ({"save_each": "yes"}, "save_each must be true or false"),
+    ({"save_best": 1}, "save_best must be true or false"),
 ])
 def test_bad_arguments_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):

@@ -5,6 +5,8 @@
 # falling as its success rises, from 18.81 m/s at episode 1400 to 18.09 at 2000, while on the off-ramp task the
 # speed at episodes 1200-1900 (17.7-17.95) is above that at 2000 (17.63): the last checkpoint is not the fastest
 # one that succeeds. Training is v9's: the checkpoint of episode 2000 is v9's last.ckpt, trained again.
+# Ran once (docs/results.md §7.15): every episode-2000 checkpoint reproduced v9's exactly; v10 was not chosen
+# (off-ramp speed on validation 17.607 m/s, under SUMO's driver's 17.617), so v9 stays recipes/driver.yaml.
 #   gitsr experiment --config experiments/driver10_offramp.yaml
 name: driver10_offramp
 base: driver
