@@ -12,7 +12,8 @@ on the seeds given (the test range).
 Several experiment folders are one population where their trials ran one configuration but the seed and have
 distinct names (the same recipe, seeds trained in two experiments).
 
-Each evaluation is one JSON in ``--output`` (kept: a rerun skips what exists), run in its own process (libsumo:
+Each evaluation is one JSON in ``--output`` (kept: a rerun skips what exists; its name does not say which
+checkpoint, so another ``--checkpoint`` into the same folder is refused, not mixed in), run in its own process (libsumo:
 one simulation per process), ``--jobs`` at a time. ``summary.md`` there holds the tables: per setting, the
 mean over trials of each trial's mean over episodes, the spread over trials, and the references on the same
 episodes; and what failed, per CAV, by the CAV's goal (off-ramp: its exit; merge: ramp or main road) and how
@@ -56,6 +57,13 @@ ABSENT = 5
 #: safety layer, its training reward) and where files go; what is left (the traffic) is the references' task too
 NOT_FOR_REFERENCES = (*POLICY_ONLY, "cav_safety", "shield_hdv_cut_in", "follower_gap", "w_success", "w_route", "route_gamma",
                       "route_horizon", "network_cache", "render_mode", "sumo_backend")
+
+
+def reference_kwargs(trained_env_kwargs: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """A reference policy's env arguments: the trained checkpoint's traffic with ``env_kwargs`` on top, less what
+    only the learned system reads (:data:`NOT_FOR_REFERENCES`)."""
+    return {**{k: v for k, v in trained_env_kwargs.items() if k not in NOT_FOR_REFERENCES},
+            **{k: v for k, v in env_kwargs.items() if k not in NOT_FOR_REFERENCES}}
 
 
 def checkpoint_name(name: str) -> str:
@@ -194,7 +202,6 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
             if differ:
                 raise SystemExit(f"{t} and {trials[0]} were trained otherwise ({', '.join(differ)} differ): trials "
                                  "of several experiments are tabulated together only where they ran one configuration")
-    traffic = {k: v for k, v in trained.env_kwargs.items() if k not in NOT_FOR_REFERENCES}
     names = [slug(setting) for setting in settings]
     if len(set(names)) != len(names):
         raise SystemExit(f"settings {list(settings)} give the same file name twice ({names}): rename one")
@@ -213,7 +220,7 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
                 continue  # the learned system's own (its shield, what it observes): the references' base row stands
             base_row = setting
         # a setting that changes the traffic and the learned system at once: the references take the traffic only
-        ref_kwargs = {**traffic, **{k: v for k, v in env_kwargs.items() if k not in NOT_FOR_REFERENCES}}
+        ref_kwargs = reference_kwargs(trained.env_kwargs, env_kwargs)
         for ref in references:
             jobs.append({"policy": ref, "env_id": env_id, "env_kwargs": ref_kwargs, "seed": seed, "episodes": episodes,
                          "setting": setting, "trial": ref, "output": str(output / f"{slug(setting)}--{ref}.json")})

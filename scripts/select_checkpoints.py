@@ -6,7 +6,9 @@ task's own reward and ``--env-kwargs``. Per trial, a checkpoint is eligible wher
 ``--min-success`` and its collisions per episode at most ``--max-collisions``; the trial's choice is its eligible
 checkpoint with the highest mean CAV speed (a tie: the later one), and where none is eligible, its last one. The
 choice is copied to the trial's ``checkpoints/selected.ckpt`` (its time stamp kept), which
-``scripts/evaluate_settings.py --checkpoint selected`` then evaluates on a test range.
+``scripts/evaluate_settings.py --checkpoint selected`` then evaluates on a test range. A trial with no kept
+checkpoint from ``--from`` on (still training, or trained without ``save_each``) is named on stderr and in the
+tables, and a ``selected.ckpt`` an earlier run left there is removed.
 
     python scripts/select_checkpoints.py runs/experiments/driver10_merge --seed 5000 --episodes 100 \\
         --output docs/results/driver10_merge/validation5000
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shutil
 import sys
@@ -33,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import evaluate_settings as es  # noqa: E402  (a script beside this one: its evaluation job and its bookkeeping)
 
-EPISODE = re.compile(r"^episode-(\d+)\.ckpt$")
+EPISODE = re.compile(r"^episode-([0-9]{5,})\.ckpt$")  # what gitsr.rl.Validation(save_each=True) writes
 METRICS = ("success_rate", "collisions", "mean_speed", "return")
 
 
@@ -55,24 +58,34 @@ def choose(means: dict[int, dict[str, float]], min_success: float, max_collision
 
 def checkpoints(trial: Path, first: int) -> dict[int, Path]:
     """A trial's ``episode-<e>.ckpt`` with ``e >= first``, by episode."""
-    found = {}
-    for path in (trial / "checkpoints").glob("episode-*.ckpt"):
+    found: dict[int, Path] = {}
+    for path in sorted((trial / "checkpoints").glob("episode-*.ckpt")):
         match = EPISODE.match(path.name)
-        if match and int(match.group(1)) >= first:
-            found[int(match.group(1))] = path
+        if match is None:
+            raise SystemExit(f"{path}: not a checkpoint name a validation writes (episode-<five or more digits>.ckpt)")
+        episode = int(match.group(1))
+        if episode in found:
+            raise SystemExit(f"{found[episode]} and {path} are both episode {episode}'s checkpoint: remove one")
+        if episode >= first:
+            found[episode] = path
     return dict(sorted(found.items()))
 
 
 def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, env_kwargs: dict, first: int,
-             references: tuple[str, ...]) -> tuple[dict[str, dict[int, dict]], list[dict]]:
-    """Per trial, per episode, its evaluation job; and the references' jobs (one each, the checkpoints' task)."""
-    trials = sorted(p for p in (experiment / "trials").iterdir() if p.is_dir()) if (experiment / "trials").is_dir() \
-        else []
+             references: tuple[str, ...]) -> tuple[dict[str, dict[int, dict]], list[dict], list[str]]:
+    """Per trial, per episode, its evaluation job; the references' jobs (one each, the checkpoints' task); and the
+    trials without a kept checkpoint from episode ``first`` on (not trained yet, or without ``save_each``)."""
+    if not (experiment / "trials").is_dir():
+        raise SystemExit(f"{experiment}: no trials/ folder (an experiment's results folder, runs/experiments/<name>)")
+    trials = sorted(p for p in (experiment / "trials").iterdir() if p.is_dir())
     per_trial: dict[str, dict[int, dict]] = {}
+    without: list[str] = []
     kwargs = {**es.TASK_REWARD, **env_kwargs}
     for trial in trials:
         found = checkpoints(trial, first)
-        if found:
+        if not found:
+            without.append(trial.name)
+        else:
             per_trial[trial.name] = {
                 e: {"checkpoint": str(path), "env_kwargs": kwargs, "seed": seed, "episodes": episodes,
                     "setting": "validation", "trial": trial.name,
@@ -86,11 +99,10 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, env_kwarg
 
         some = next(iter(next(iter(per_trial.values())).values()))["checkpoint"]
         trained = resolve_policy(checkpoint=some)
-        traffic = {k: v for k, v in trained.env_kwargs.items() if k not in es.NOT_FOR_REFERENCES}
-        ref_kwargs = {**traffic, **{k: v for k, v in kwargs.items() if k not in es.NOT_FOR_REFERENCES}}
+        ref_kwargs = es.reference_kwargs(trained.env_kwargs, kwargs)
         refs = [{"policy": ref, "env_id": trained.env_id, "env_kwargs": ref_kwargs, "seed": seed, "episodes": episodes,
                  "setting": "validation", "trial": ref, "output": str(output / f"{ref}.json")} for ref in references]
-    return per_trial, refs
+    return per_trial, refs, without
 
 
 def means_of(path: str) -> dict[str, float]:
@@ -98,9 +110,17 @@ def means_of(path: str) -> dict[str, float]:
     return {m: float(np.mean([e[m] for e in episodes])) for m in METRICS}
 
 
-def table(selection: dict, references: dict[str, dict[str, float]], min_success: float) -> str:
+def table(selection: dict, references: dict[str, dict[str, float]]) -> str:
     lines = [f"Each trial's checkpoints on the validation seeds; chosen (**bold**): the fastest with success >= "
-             f"{min_success} and collisions within the limit, else the last.", "",
+             f"{selection['min_success']} and collisions per episode <= {selection['max_collisions']}, else the last."]
+    sets = {tuple(entry["checkpoints"]) for entry in selection["trials"].values()}
+    if len(sets) > 1:
+        lines.append("The trials had different checkpoints to choose from (a retry on another node keeps only its "
+                     "own): see each trial's rows.")
+    if selection["without_checkpoints"]:
+        lines.append(f"Not chosen for (no kept checkpoint from episode {selection['from']} on): "
+                     f"{', '.join(selection['without_checkpoints'])}.")
+    lines += ["",
              "| trial | episode | success | collisions / ep. | mean CAV speed (m/s) | return (task reward) |",
              "|---|---|---|---|---|---|"]
     for trial, entry in selection["trials"].items():
@@ -144,8 +164,10 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"--min-success must lie in [0, 1] and --max-collisions be >= 0, got {args.min_success}, "
                          f"{args.max_collisions}")
     args.output.mkdir(parents=True, exist_ok=True)
-    per_trial, refs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.env_kwargs, args.first,
-                               tuple(args.references))
+    per_trial, refs, without = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.env_kwargs,
+                                        args.first, tuple(args.references))
+    if without:
+        print(f"no kept checkpoint from episode {args.first} on, not chosen for: {', '.join(without)}", file=sys.stderr)
     jobs = [j for trial in per_trial.values() for j in trial.values()] + refs
     todo = [j for j in jobs if not es.reusable(j)]
     print(f"{len(jobs)} evaluations, {len(todo)} to run", flush=True)
@@ -154,18 +176,23 @@ def main(argv: list[str] | None = None) -> int:
             print("done", done, flush=True)
     selection: dict = {"seed": args.seed, "episodes": args.episodes, "env_kwargs": args.env_kwargs,
                        "min_success": args.min_success, "max_collisions": args.max_collisions, "from": args.first,
-                       "trials": {}}
-    for trial, by_episode in per_trial.items():
+                       "trials": {}, "without_checkpoints": without}
+    for trial, by_episode in per_trial.items():  # every choice first: a failure leaves no selected.ckpt changed
         means = {e: means_of(job["output"]) for e, job in by_episode.items()}
         chosen = choose(means, args.min_success, args.max_collisions)
-        source = Path(by_episode[chosen]["checkpoint"])
-        shutil.copy2(source, source.parent / "selected.ckpt")
-        selection["trials"][trial] = {"chosen": chosen, "checkpoint": str(source),
+        selection["trials"][trial] = {"chosen": chosen, "checkpoint": by_episode[chosen]["checkpoint"],
                                       "checkpoints": {str(e): m for e, m in means.items()}}
+    for trial in without:  # a choice of an earlier run is not this one's
+        (args.experiment / "trials" / trial / "checkpoints" / "selected.ckpt").unlink(missing_ok=True)
+    for entry in selection["trials"].values():
+        source = Path(entry["checkpoint"])
+        staged = source.parent / ".selected.ckpt.tmp"
+        shutil.copy2(source, staged)  # its time stamp kept: evaluate_settings' results of it are told apart by it
+        os.replace(staged, source.parent / "selected.ckpt")
     references = {j["trial"]: means_of(j["output"]) for j in refs}
     selection["references"] = references
     (args.output / "selection.json").write_text(json.dumps(selection, indent=1) + "\n")
-    text = table(selection, references, args.min_success)
+    text = table(selection, references)
     (args.output / "selection.md").write_text(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, {args.experiment}, "
                                               f"env {json.dumps(args.env_kwargs)}\n\n" + text)
     print(text)

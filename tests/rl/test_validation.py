@@ -56,6 +56,7 @@ def test_save_each_keeps_every_validations_checkpoint(tmp_path):
     folder = run / "checkpoints"
     assert sorted(p.name for p in folder.glob("episode-*.ckpt")) == ["episode-00002.ckpt", "episode-00003.ckpt"]
     lines = [json.loads(line) for line in (tmp_path / "val.jsonl").read_text().splitlines()]
+    assert [line["episode"] for line in lines] == [2, 3]
     for line in lines:  # each checkpoint is the policy its validation scored: evaluate gives the same return
         path = folder / f"episode-{line['episode']:05d}.ckpt"
         out = gitsr("evaluate", "--checkpoint", str(path), "--episodes", "2", "--seed", "5000", cwd=tmp_path)
@@ -66,8 +67,9 @@ def test_save_each_keeps_every_validations_checkpoint(tmp_path):
 
     end, _ = load_module(folder / "episode-00003.ckpt")
     last, _ = load_module(folder / "last.ckpt")
-    for (name, a), (_, b) in zip(end.state_dict().items(), last.state_dict().items()):
-        assert torch.equal(a, b), name
+    assert list(end.state_dict()) == list(last.state_dict()) and len(end.state_dict()) > 0
+    for name, a in end.state_dict().items():
+        assert torch.equal(a, last.state_dict()[name]), name
 
 
 def test_without_save_each_no_episode_checkpoint_is_kept(tmp_path):

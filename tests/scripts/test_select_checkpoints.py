@@ -42,10 +42,32 @@ def test_bad_means_are_refused(script):
 
 
 def test_an_experiment_without_kept_checkpoints_is_refused(script, tmp_path):
+    with pytest.raises(SystemExit, match="no trials/ folder"):
+        script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {}, 0, ())
     (tmp_path / "trials" / "x-seed0" / "checkpoints").mkdir(parents=True)
     (tmp_path / "trials" / "x-seed0" / "checkpoints" / "last.ckpt").write_bytes(b"")
     with pytest.raises(SystemExit, match="save_each: true"):
         script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {}, 0, ())
+
+
+def test_trials_without_kept_checkpoints_are_named_and_checkpoint_names_checked(script, tmp_path):
+    kept = tmp_path / "trials" / "a-seed0" / "checkpoints"
+    kept.mkdir(parents=True)
+    for e in (900, 1000, 1100):
+        (kept / f"episode-{e:05d}.ckpt").write_bytes(b"")
+    (tmp_path / "trials" / "a-seed1" / "resume").mkdir(parents=True)  # still training: nothing published yet
+    per_trial, refs, without = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {}, 1000, ())
+    assert list(per_trial) == ["a-seed0"] and list(per_trial["a-seed0"]) == [1000, 1100]  # --from 1000
+    assert without == ["a-seed1"] and refs == []
+    job = per_trial["a-seed0"][1100]
+    assert job["checkpoint"] == str(kept / "episode-01100.ckpt") and job["env_kwargs"]["w_success"] == 0.0
+    (kept / "episode-001100.ckpt").write_bytes(b"")  # the same episode twice
+    with pytest.raises(SystemExit, match="both episode 1100's checkpoint"):
+        script.checkpoints(kept.parent, 0)
+    (kept / "episode-001100.ckpt").unlink()
+    (kept / "episode-final.ckpt").write_bytes(b"")
+    with pytest.raises(SystemExit, match="not a checkpoint name a validation writes"):
+        script.checkpoints(kept.parent, 0)
 
 
 def test_evaluate_settings_refuses_a_checkpoint_path():
@@ -58,24 +80,36 @@ def test_evaluate_settings_refuses_a_checkpoint_path():
             es.checkpoint_name(bad)
 
 
-def test_a_selection_over_a_trained_runs_checkpoints(script, tmp_path):
+def test_a_selection_over_a_trained_runs_checkpoints(script, tmp_path, capsys):
     run = fit(tmp_path / "fit", "--trainer.callbacks+=gitsr.rl.Validation", "--trainer.callbacks.every_n_episodes=1",
               "--trainer.callbacks.episodes=1", "--trainer.callbacks.save_each=true", episodes=2)
     trial = tmp_path / "exp" / "trials" / "quick-seed0"
     shutil.copytree(run / "checkpoints", trial / "checkpoints")
+    stale = tmp_path / "exp" / "trials" / "quick-seed1" / "checkpoints"
+    stale.mkdir(parents=True)
+    (stale / "selected.ckpt").write_bytes(b"an earlier run's choice")
     out = tmp_path / "out"
-    assert script.main([str(tmp_path / "exp"), "--seed", "5000", "--episodes", "2", "--output", str(out), "--from", "2",
-                        "--min-success", "0", "--references", "keep", "--jobs", "1", "--env-kwargs", '{"n_hdvs": 3}']) == 0
+    argv = [str(tmp_path / "exp"), "--seed", "5000", "--episodes", "2", "--output", str(out), "--from", "1",
+            "--min-success", "0", "--references", "keep", "--jobs", "1", "--env-kwargs", '{"n_hdvs": 3}']
+    assert script.main(argv) == 0
     selection = json.loads((out / "selection.json").read_text())
     entry = selection["trials"]["quick-seed0"]
-    assert list(entry["checkpoints"]) == ["2"]  # --from 2: episode 1's checkpoint is not considered
-    assert entry["chosen"] == 2  # min-success 0: the only one is eligible
-    evaluated = json.loads((out / "quick-seed0--episode-00002.json").read_text())
-    assert len(evaluated["per_episode"]) == 2 and evaluated["env_kwargs"]["n_hdvs"] == 3
-    assert entry["checkpoints"]["2"]["mean_speed"] == pytest.approx(
-        sum(e["mean_speed"] for e in evaluated["per_episode"]) / 2)
+    assert list(entry["checkpoints"]) == ["1", "2"]
+    means = {int(e): m for e, m in entry["checkpoints"].items()}
+    for e in (1, 2):  # each checkpoint's means are its own evaluation's
+        evaluated = json.loads((out / f"quick-seed0--episode-{e:05d}.json").read_text())
+        assert len(evaluated["per_episode"]) == 2 and evaluated["env_kwargs"]["n_hdvs"] == 3
+        assert means[e]["mean_speed"] == pytest.approx(sum(x["mean_speed"] for x in evaluated["per_episode"]) / 2)
+    assert entry["chosen"] == script.choose(means, 0.0, 0.01)
+    source = trial / "checkpoints" / f"episode-{entry['chosen']:05d}.ckpt"
     chosen = trial / "checkpoints" / "selected.ckpt"
-    assert chosen.read_bytes() == (trial / "checkpoints" / "episode-00002.ckpt").read_bytes()
+    assert chosen.read_bytes() == source.read_bytes()
+    assert chosen.stat().st_mtime_ns == source.stat().st_mtime_ns  # evaluate_settings tells its results apart by it
+    # a trial with no kept checkpoint is named, and an earlier run's choice there is removed
+    assert selection["without_checkpoints"] == ["quick-seed1"] and not (stale / "selected.ckpt").exists()
     assert "keep" in selection["references"]
     assert json.loads((out / "keep.json").read_text())["env_kwargs"]["n_hdvs"] == 3  # the same traffic
-    assert "| quick-seed0 | **2** |" in (out / "selection.md").read_text()
+    assert f"| quick-seed0 | **{entry['chosen']}** |" in (out / "selection.md").read_text()
+    capsys.readouterr()
+    assert script.main(argv) == 0  # a rerun evaluates nothing again
+    assert "3 evaluations, 0 to run" in capsys.readouterr().out
