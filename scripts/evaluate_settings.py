@@ -142,6 +142,15 @@ def run_one(job: dict[str, Any]) -> str:
     return job["output"]
 
 
+def run_all(jobs: list[dict[str, Any]], n_jobs: int) -> None:
+    """Run the jobs whose results are not on disk yet, ``n_jobs`` processes at a time (one simulation each)."""
+    todo = [j for j in jobs if not reusable(j)]
+    print(f"{len(jobs)} evaluations, {len(todo)} to run", flush=True)
+    with ProcessPoolExecutor(n_jobs, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:
+        for done in pool.map(run_one, todo):
+            print("done", done, flush=True)
+
+
 def identity(job: dict[str, Any]) -> dict[str, Any]:
     """What an evaluation's result depends on: a result on disk is reused only where this is the same."""
     ident = {k: job.get(k) for k in ("policy", "checkpoint", "env_id", "env_kwargs", "seed", "episodes")}
@@ -319,11 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     args.output.mkdir(parents=True, exist_ok=True)
     jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS, args.checkpoint,
                     tuple(args.references))
-    todo = [j for j in jobs if not reusable(j)]
-    print(f"{len(jobs)} evaluations, {len(todo)} to run", flush=True)
-    with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:
-        for done in pool.map(run_one, todo):
-            print("done", done, flush=True)
+    run_all(jobs, args.jobs)
     summary = summarise(jobs)
     (args.output / "summary.md").write_text(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, "
                                             f"{', '.join(map(str, args.experiment))}\n\n" + summary)

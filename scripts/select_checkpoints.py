@@ -27,8 +27,6 @@ import os
 import re
 import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -169,11 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     if without:
         print(f"no kept checkpoint from episode {args.first} on, not chosen for: {', '.join(without)}", file=sys.stderr)
     jobs = [j for trial in per_trial.values() for j in trial.values()] + refs
-    todo = [j for j in jobs if not es.reusable(j)]
-    print(f"{len(jobs)} evaluations, {len(todo)} to run", flush=True)
-    with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:
-        for done in pool.map(es.run_one, todo):
-            print("done", done, flush=True)
+    es.run_all(jobs, args.jobs)
     selection: dict = {"seed": args.seed, "episodes": args.episodes, "env_kwargs": args.env_kwargs,
                        "min_success": args.min_success, "max_collisions": args.max_collisions, "from": args.first,
                        "trials": {}, "without_checkpoints": without}
