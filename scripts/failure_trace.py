@@ -32,8 +32,8 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
     from gitsr.envs.tracker import ABSENT, EXITED
     from gitsr.evaluation import _n_cavs, resolve_policy
 
-    _, env_id, kwargs, make_policy = resolve_policy(None, checkpoint, None, {"w_success": 0.0, "w_route": 0.0,
-                                                                             **env_kwargs})
+    task_reward = {"w_success": 0.0, "w_route": 0.0, "w_progress": 0.0}
+    _, env_id, kwargs, make_policy = resolve_policy(None, checkpoint, None, {**task_reward, **env_kwargs})
     env = make(env_id, **kwargs)
     task = env.unwrapped
     if not task.masks_actions:

@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"--slow must be a speed of at least 0 m/s, got {args.slow}")
     from gitsr.envs.config import reference_env_kwargs
 
-    kwargs = {"w_success": 0.0, "w_route": 0.0, **args.env_kwargs}
+    kwargs = {"w_success": 0.0, "w_route": 0.0, "w_progress": 0.0, **args.env_kwargs}
     env_id, learned, waits = profile(None, args.checkpoint, None, args.seed, args.episodes, args.bin, kwargs, args.slow)
     # SUMO's driver on the task with the same traffic: the given arguments, less what only a learned policy reads
     _, sumo, _ = profile("sumo", None, env_id, args.seed, args.episodes, args.bin, reference_env_kwargs(kwargs))

@@ -120,7 +120,15 @@ class TaskConfig:
             function of the state only, so with ``route_gamma`` equal to the learner's discount the optimal
             policy is unchanged; it only pays for changing toward the goal lane early. Default ``0``: off,
             the term is reported (``info["reward_route"]``) and not summed.
-        route_gamma: the discount of ``R_route`` (default ``0.99``): set it to the learner's ``gamma``.
+        w_progress: weight of ``R_progress``, potential-based progress shaping (Ng, Harada and Russell, 1999): each
+            CAV's ``route_gamma * Phi(s') - Phi(s)``, where ``Phi = -d / 100``, ``d`` the metres left to where the CAV
+            succeeds (the off-ramp task: its own diverge; the merge task: the road's end), clipped at 0, and
+            ``Phi = 0`` for a CAV not on the road. It pays for progress in the step it is made rather than through
+            the discounted success; as a function of the state only (0 at the goal) it leaves the optimal policy
+            unchanged with ``route_gamma`` equal to the learner's discount. Default ``0``: off, the term is
+            reported (``info["reward_progress"]``) and not summed.
+        route_gamma: the discount of ``R_route`` and ``R_progress`` (default ``0.99``): set it to the learner's
+            ``gamma``.
         route_horizon: metres before the goal over which the pressure of ``R_route`` grows (default ``200``).
         max_episode_steps: truncation limit in steps (default ``200``).
         cav_control: ``"agent"`` (default), or ``"sumo"``: SUMO drives the CAVs with its own models and
@@ -204,6 +212,7 @@ class TaskConfig:
     w_collision: float = number(9.0)
     w_success: float = number(0.0)
     w_route: float = number(0.0)
+    w_progress: float = number(0.0)
     route_gamma: float = number(0.99, low=0.0, high=1.0)
     route_horizon: float = number(200.0, low=0.0, low_open=True)
     max_episode_steps: int = number(200, low=1, integer=True)

@@ -333,6 +333,9 @@ class HighwayMergeEnv(SumoTask):
         rows = state.lane[:n] if rows is None else rows
         return (np.asarray(rows) == 0).astype(np.float64), self.network.accel_end - state.x[:n]
 
+    def _goal_distance(self) -> np.ndarray:
+        return self.network.length - self._state.x[:self.n_cavs]  # to the road's end
+
     def _cav_terms(self) -> dict[str, list[float]]:
         tracker = self.tracker
         return {"speed": rewards.speed(self._state, self.n_cavs), "collision": rewards.collision(tracker),

@@ -215,6 +215,9 @@ class HighwayOffRampEnv(SumoTask):
         past = dist < 0
         return np.where(past, self.network.n_lanes - 1, lanes), np.where(past, 0.0, dist)
 
+    def _goal_distance(self) -> np.ndarray:
+        return np.asarray(self._exit_x) - self._state.x[:self.n_cavs]  # to its own diverge
+
     def _cav_terms(self) -> dict[str, list[float]]:
         state, n = self._state, self.n_cavs
         return {"speed": rewards.speed(state, n), "collision": rewards.collision(self.tracker),

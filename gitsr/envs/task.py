@@ -30,6 +30,8 @@ from gitsr.envs.rewards import Reward, Term
 from gitsr.envs.sumo import Departure, open_session
 from gitsr.envs.tracker import ABSENT, DRIVING, EXITED, LEFT_END, CavStatus, CavTracker
 
+PROGRESS_UNIT = 100.0  #: m: the progress shaping's potential is minus the distance to the goal in these units
+
 __all__ = ["SumoTask", "CavStatus", "CAV_SAFETY_MODES", "OWNED_SUMO_OPTIONS", "sumo_lane_index"]
 
 
@@ -144,11 +146,13 @@ class SumoTask(gym.Env):
         self._mask: np.ndarray | None = None  # the action mask of the current observation, where computed
         self._lane_cache: dict[str, tuple[Any, int, int]] = {}  # _lane_facts
         self.tracker = CavTracker(self.n_cavs)
-        # every task's route shaping (TaskConfig.w_route): reported always, summed only with a weight
-        w_route = self.config.w_route
-        self.reward = Reward([*self.reward.terms, Term("route")],
-                             {**self.reward.weights, **({"route": w_route} if w_route else {})})
+        # every task's route and progress shaping (TaskConfig.w_route, w_progress): reported always, summed only
+        # with a weight
+        shaping = {"route": self.config.w_route, "progress": self.config.w_progress}
+        self.reward = Reward([*self.reward.terms, Term("route"), Term("progress")],
+                             {**self.reward.weights, **{k: w for k, w in shaping.items() if w}})
         self._potential = np.zeros(self.n_cavs)  # each CAV's route potential after the last step
+        self._progress = np.zeros(self.n_cavs)  # and its progress potential
         self._reset_task()  # so that load_scenario works before any reset too (the benchmarks' bare loops)
         self._needs_reset = True
 
@@ -251,6 +255,27 @@ class SumoTask(gym.Env):
         self._potential = now
         return shaped.tolist()
 
+    def _goal_distance(self) -> np.ndarray:
+        """Metres each CAV still has to drive to where it succeeds, ``(n_cavs,)`` (read for CAVs on the road
+        only): the progress shaping's potential (:meth:`progress_potential`)."""
+        raise NotImplementedError
+
+    def progress_potential(self) -> np.ndarray:
+        """Each CAV's progress potential ``Phi`` now, ``(n_cavs,)``: ``-max(d, 0) / 100`` on the road
+        (:meth:`_goal_distance`), 0 off it (not yet departed, or done)."""
+        present = self._state.present[:self.n_cavs]
+        if not present.any():
+            return np.zeros(self.n_cavs)
+        dist = np.maximum(np.asarray(self._goal_distance(), np.float64), 0.0)
+        return np.where(present, -dist / PROGRESS_UNIT, 0.0)
+
+    def _progress_shaping(self) -> list[float]:
+        """``route_gamma * Phi(s') - Phi(s)`` for each CAV over the step just made (``R_progress``)."""
+        now = self.progress_potential()
+        shaped = self.config.route_gamma * now - self._progress
+        self._progress = now
+        return shaped.tolist()
+
     def _cav_terms(self) -> dict[str, list[float]]:
         """Each CAV's raw value of each of the task's reward terms in this step (:mod:`gitsr.envs.rewards`)."""
         raise NotImplementedError
@@ -344,6 +369,7 @@ class SumoTask(gym.Env):
             raise RuntimeError("no CAV could enter the road within the departure window + 60 s")
         self._needs_reset = False
         self._potential = self.route_potential()
+        self._progress = self.progress_potential()
         return self._observe(), {"cav_status": self._status.copy(), "time": sumo.simulation.getTime()}
 
     def draw_scenario(self, seed: int) -> tuple[list[str], list[Departure]]:
@@ -386,7 +412,7 @@ class SumoTask(gym.Env):
 
         tracker, state, n = self.tracker, self._state, self.n_cavs
         present = state.present[:n].tolist()
-        raw = {**self._cav_terms(), "route": self._route_shaping()}
+        raw = {**self._cav_terms(), "route": self._route_shaping(), "progress": self._progress_shaping()}
         terms, reward, cav_reward = self.reward(raw, present, tracker.n_collisions)
         self._return += reward
         n_present = sum(present)
@@ -397,7 +423,8 @@ class SumoTask(gym.Env):
         truncated = not terminated and self._t >= self.max_episode_steps
         info = {**{f"reward_{name}": value for name, value in terms.items()},
                 "collisions": tracker.n_collisions, "cav_status": tracker.status.copy(),
-                "time": sumo.simulation.getTime(), "cav_reward": cav_reward, "route_potential": self._potential.copy()}
+                "time": sumo.simulation.getTime(), "cav_reward": cav_reward, "route_potential": self._potential.copy(),
+                "progress_potential": self._progress.copy()}
         if shielded is not None:
             info["executed_action"], info["shield_replaced"] = shielded
         if terminated or truncated:

@@ -34,11 +34,12 @@ def check_learner_on_env(module, env, env_id: str, per_cav_reward: bool) -> None
     space: Any = env.observation_space
     config: Any = getattr(env.unwrapped, "config", None)
     gamma = getattr(module, "gamma", None)
-    if getattr(config, "w_route", 0) and gamma is not None and not math.isclose(config.route_gamma, gamma):
+    shaped = [k for k in ("w_route", "w_progress") if getattr(config, k, 0)]
+    if shaped and gamma is not None and not math.isclose(config.route_gamma, gamma):
         # the shaping is potential-based, and leaves the optimal policy alone, only with the learner's discount
         raise ValueError(f"data.env_kwargs.route_gamma ({config.route_gamma}) must be the learner's gamma ({gamma}) "
-                         f"for the route shaping (w_route) to be potential-based: set data.env_kwargs.route_gamma: "
-                         f"{gamma}")
+                         f"for the shaping ({', '.join(shaped)}) to be potential-based: set "
+                         f"data.env_kwargs.route_gamma: {gamma}")
     if per_cav_reward and getattr(module, "team_reward_only", False):
         raise ValueError(f"{type(module).__name__} learns from the team reward: set data.per_cav_reward: false")
     missing = [k for k in module.obs_keys if k not in space.spaces]
