@@ -48,7 +48,14 @@ SETTINGS: dict[str, dict[str, Any]] = {
     "departures in 5 s": {"depart_window": 5.0},
     "departures in 20 s": {"depart_window": 20.0},
 }
-TASK_REWARD = {"w_success": 0.0, "w_route": 0.0, "w_progress": 0.0}
+TASK_REWARD = {"w_success": 0.0, "w_route": 0.0}
+
+
+def task_reward(trained_env_kwargs: dict[str, Any]) -> dict[str, float]:
+    """The env arguments that score a checkpoint under its task's own reward: :data:`TASK_REWARD`, and
+    ``w_progress: 0`` where the checkpoint trained with that term (only there, so that the evaluations of every
+    other checkpoint keep the identity, :func:`identity`, they always had)."""
+    return {**TASK_REWARD, **({"w_progress": 0.0} if trained_env_kwargs.get("w_progress") else {})}
 REFERENCES = ("sumo", "keep", "random")
 #: the failures of a CAV that is in the episode (CavStatus codes; ABSENT CAVs are not counted, EXITED succeeded)
 STATUS = {0: "never departed", 1: "still driving at truncation", 3: "collided", 4: "missed its goal"}
@@ -219,7 +226,7 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
     # the first setting that changes the learned system only
     base_row = next((s for s, kw in settings.items() if not kw), None)
     for setting, kwargs in settings.items():
-        env_kwargs = {**TASK_REWARD, **kwargs}
+        env_kwargs = {**task_reward(trained.env_kwargs), **kwargs}
         for t in trials:
             jobs.append({"checkpoint": str(t / "checkpoints" / name), "env_kwargs": env_kwargs, "seed": seed,
                          "episodes": episodes, "setting": setting, "trial": t.name,

@@ -76,27 +76,21 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, env_kwarg
     if not (experiment / "trials").is_dir():
         raise SystemExit(f"{experiment}: no trials/ folder (an experiment's results folder, runs/experiments/<name>)")
     trials = sorted(p for p in (experiment / "trials").iterdir() if p.is_dir())
-    per_trial: dict[str, dict[int, dict]] = {}
-    without: list[str] = []
-    kwargs = {**es.TASK_REWARD, **env_kwargs}
-    for trial in trials:
-        found = checkpoints(trial, first)
-        if not found:
-            without.append(trial.name)
-        else:
-            per_trial[trial.name] = {
-                e: {"checkpoint": str(path), "env_kwargs": kwargs, "seed": seed, "episodes": episodes,
-                    "setting": "validation", "trial": trial.name,
-                    "output": str(output / f"{trial.name}--episode-{e:05d}.json")} for e, path in found.items()}
-    if not per_trial:
+    found = {trial.name: checkpoints(trial, first) for trial in trials}
+    without = [name for name, kept in found.items() if not kept]
+    if len(without) == len(found):
         raise SystemExit(f"{experiment}: no trial with checkpoints/episode-<e>.ckpt from episode {first} on (an "
                          "experiment keeps them with validation: {..., save_each: true})")
+    from gitsr.evaluation import resolve_policy
+
+    trained = resolve_policy(checkpoint=str(next(p for kept in found.values() for p in kept.values())))
+    kwargs = {**es.task_reward(trained.env_kwargs), **env_kwargs}
+    per_trial: dict[str, dict[int, dict]] = {
+        name: {e: {"checkpoint": str(path), "env_kwargs": kwargs, "seed": seed, "episodes": episodes,
+                   "setting": "validation", "trial": name, "output": str(output / f"{name}--episode-{e:05d}.json")}
+               for e, path in kept.items()} for name, kept in found.items() if kept}
     refs = []
     if references:
-        from gitsr.evaluation import resolve_policy
-
-        some = next(iter(next(iter(per_trial.values())).values()))["checkpoint"]
-        trained = resolve_policy(checkpoint=some)
         ref_kwargs = es.reference_kwargs(trained.env_kwargs, kwargs)
         refs = [{"policy": ref, "env_id": trained.env_id, "env_kwargs": ref_kwargs, "seed": seed, "episodes": episodes,
                  "setting": "validation", "trial": ref, "output": str(output / f"{ref}.json")} for ref in references]

@@ -122,11 +122,16 @@ class TaskConfig:
             the term is reported (``info["reward_route"]``) and not summed.
         w_progress: weight of ``R_progress``, potential-based progress shaping (Ng, Harada and Russell, 1999): each
             CAV's ``route_gamma * Phi(s') - Phi(s)``, where ``Phi = -d / 100``, ``d`` the metres left to where the CAV
-            succeeds (the off-ramp task: its own diverge; the merge task: the road's end), clipped at 0, and
-            ``Phi = 0`` for a CAV not on the road. It pays for progress in the step it is made rather than through
-            the discounted success; as a function of the state only (0 at the goal) it leaves the optimal policy
-            unchanged with ``route_gamma`` equal to the learner's discount. Default ``0``: off, the term is
-            reported (``info["reward_progress"]``) and not summed.
+            succeeds (the off-ramp task: its own diverge; the merge task: the road's end; along x, the front
+            bumper's: on the merge task's ramp, at a shallow angle, a metre driven gains about 0.95 m of x), clipped
+            at 0, and ``Phi = 0`` for a CAV not on the road. A step pays ``gamma * dx / 100 + (1 - gamma) * d' /
+            100``: the progress made, and a little for the distance still ahead. In the step a CAV enters the road
+            its term is 0 (it is paid from where it entered); in the step it leaves, ``-Phi(s)``: nothing at its
+            goal, the distance it had left where it collided or failed. With ``route_gamma`` equal to the learner's
+            discount the sum over a CAV's steps is ``-Phi`` where it entered, which the scenario fixes, so the
+            optimal policy is unchanged. It pays for progress in the step it is made rather than through the
+            discounted success. Default ``0``: off, the term is reported (``info["reward_progress"]``) and not
+            summed.
         route_gamma: the discount of ``R_route`` and ``R_progress`` (default ``0.99``): set it to the learner's
             ``gamma``.
         route_horizon: metres before the goal over which the pressure of ``R_route`` grows (default ``200``).

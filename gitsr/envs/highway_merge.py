@@ -181,8 +181,9 @@ class HighwayMergeEnv(SumoTask):
     own reward (its ``v / v_max``, minus its collisions, whether it merged in the step, with the
     same weights) in ``info["cav_reward"]`` ``(n_cavs,)``. Reported beside them, weighted only when
     asked for: ``info["reward_success"]``, the CAVs that reached the road's end in the step
-    (``w_success``, default 0), and ``info["reward_route"]``, the route shaping (``w_route``, default 0;
-    see :class:`~gitsr.envs.config.TaskConfig`).
+    (``w_success``, default 0), ``info["reward_route"]``, the route shaping (``w_route``, default 0), and
+    ``info["reward_progress"]``, the progress shaping (``w_progress``, default 0; see
+    :class:`~gitsr.envs.config.TaskConfig`).
 
     **Start.** ``reset`` loads a fresh simulation seeded from the episode seed; every vehicle
     draws a departure time on the step grid in ``[0, depart_window]``, main-road vehicles a

@@ -58,7 +58,9 @@ class HighwayOffRampEnv(SumoTask):
     ``intention_length`` metres before their own exit (``I`` the distance left). The
     terms are in ``info["reward_speed"]``, ``info["reward_collision"]`` and
     ``info["reward_intention"]`` every step (and ``info["reward_success"]``: CAVs that took their
-    ramp in the step, weighted by ``w_success``, default 0). ``info["cav_reward"]`` ``(n_cavs,)``
+    ramp in the step, weighted by ``w_success``, default 0; ``info["reward_route"]`` and ``info["reward_progress"]``,
+    the potential-based shaping of :class:`~gitsr.envs.config.TaskConfig`, weighted by ``w_route`` and ``w_progress``,
+    default 0). ``info["cav_reward"]`` ``(n_cavs,)``
     gives each CAV's own reward, the same weighted sum of its own terms: its ``v / v_max`` (0 when
     absent), minus the collisions it was in, its own intention term and whether it took its ramp
     in the step (for learners with per-CAV rewards, ``ReplayDataModule(per_cav_reward=True)``; the

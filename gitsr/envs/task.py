@@ -153,6 +153,7 @@ class SumoTask(gym.Env):
                              {**self.reward.weights, **{k: w for k, w in shaping.items() if w}})
         self._potential = np.zeros(self.n_cavs)  # each CAV's route potential after the last step
         self._progress = np.zeros(self.n_cavs)  # and its progress potential
+        self._progress_on_road = np.zeros(self.n_cavs, bool)  # which CAVs were on the road then
         self._reset_task()  # so that load_scenario works before any reset too (the benchmarks' bare loops)
         self._needs_reset = True
 
@@ -270,10 +271,13 @@ class SumoTask(gym.Env):
         return np.where(present, -dist / PROGRESS_UNIT, 0.0)
 
     def _progress_shaping(self) -> list[float]:
-        """``route_gamma * Phi(s') - Phi(s)`` for each CAV over the step just made (``R_progress``)."""
+        """``route_gamma * Phi(s') - Phi(s)`` for each CAV over the step just made (``R_progress``), 0 for a CAV
+        that was not on the road before it: its term starts where it entered, so the jump of its potential from 0
+        at its departure (its whole route) is no one's reward, not even the team's."""
         now = self.progress_potential()
-        shaped = self.config.route_gamma * now - self._progress
+        shaped = np.where(self._progress_on_road, self.config.route_gamma * now - self._progress, 0.0)
         self._progress = now
+        self._progress_on_road = self._state.present[:self.n_cavs].copy()
         return shaped.tolist()
 
     def _cav_terms(self) -> dict[str, list[float]]:
@@ -370,6 +374,7 @@ class SumoTask(gym.Env):
         self._needs_reset = False
         self._potential = self.route_potential()
         self._progress = self.progress_potential()
+        self._progress_on_road = self._state.present[:self.n_cavs].copy()
         return self._observe(), {"cav_status": self._status.copy(), "time": sumo.simulation.getTime()}
 
     def draw_scenario(self, seed: int) -> tuple[list[str], list[Departure]]:

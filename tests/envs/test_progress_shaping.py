@@ -1,5 +1,6 @@
 """Potential-based progress shaping (TaskConfig.w_progress): the potential on hand-built scenes of both tasks, and in
-a real episode the shaped reward is route_gamma * Phi(s') - Phi(s) per CAV, summing to the potentials' ends."""
+a real episode each CAV's shaped reward is route_gamma * Phi(s') - Phi(s) against SUMO's own positions, from the
+step after it entered the road."""
 
 import numpy as np
 import pytest
@@ -32,14 +33,27 @@ def test_the_off_ramp_potential_is_the_distance_to_the_cavs_own_diverge(make_env
 
 def test_the_merge_potential_is_the_distance_to_the_roads_end_for_every_cav(make_merge_env):
     env = make_merge_env(n_cavs=4)  # CAVs 0, 1 start on the ramp
-    length = env.network.length
-    phi = scene(env, [(0, env.network.accel_end - 25.0, 0), (2, length - 120.0, 2), (3, length - 5.0, 1)])
-    assert phi.tolist() == [pytest.approx(-(length - env.network.accel_end + 25.0) / 100), 0.0,
-                            pytest.approx(-1.2), pytest.approx(-0.05)]
+    length, merge_x = env.network.length, env.config.merge_x
+    # CAV 0 in the acceleration lane, CAV 1 on the ramp itself (row 0 before merge_x), CAVs 2, 3 on the main road
+    phi = scene(env, [(0, env.network.accel_end - 25.0, 0), (1, merge_x - 40.0, 0), (2, length - 120.0, 2),
+                      (3, length - 5.0, 1)])
+    assert phi.tolist() == [pytest.approx(-(length - env.network.accel_end + 25.0) / 100),
+                            pytest.approx(-(length - merge_x + 40.0) / 100), pytest.approx(-1.2), pytest.approx(-0.05)]
+
+
+def sumo_potential(env):
+    """Each CAV's Phi from SUMO itself: its front bumper's x (vehicle.getPosition) against the x of its goal
+    (the off-ramp task: its own exit; the merge task: the road's end), 0 for a CAV not in SUMO's list."""
+    task = env.unwrapped
+    goal = ([float(task.network.exits[e - 1]) for e in task.cav_exits] if hasattr(task, "cav_exits")
+            else [task.config.road_length] * task.n_cavs)
+    ids = set(task.sumo.vehicle.getIDList())
+    return np.array([-max(goal[i] - task.sumo.vehicle.getPosition(f"cav{i}")[0], 0.0) / 100 if f"cav{i}" in ids
+                     else 0.0 for i in range(task.n_cavs)])
 
 
 @pytest.mark.parametrize("env_id", [gitsr.ENV_ID, gitsr.MERGE_ENV_ID])
-def test_the_progress_reward_of_an_episode_is_the_potential_difference(env_id, tmp_path):
+def test_the_progress_reward_is_the_potential_difference_from_where_each_cav_entered(env_id, tmp_path):
     # the same episode without the term beside it (a second env in the process: SUMO over TraCI) gives each CAV's
     # reward less its own shaping
     env = make(env_id, w_progress=3.0, route_gamma=0.9, network_cache=tmp_path)
@@ -48,27 +62,28 @@ def test_the_progress_reward_of_an_episode_is_the_potential_difference(env_id, t
         env.reset(seed=3)
         bare.reset(seed=3)
         env.action_space.seed(0)
-        before = env.unwrapped._progress.copy()
-        first, discounted, g, paid = before.copy(), 0.0, 1.0, 0.0
-        assert (first < 0).any()  # a CAV on the road has its distance to go
+        before = sumo_potential(env)
+        assert before == pytest.approx(env.unwrapped._progress)
+        entered = left = 0
         while True:
             action = env.action_space.sample()
             _, reward, terminated, truncated, info = env.step(action)
             _, bare_reward, *_, bare_info = bare.step(action)
-            phi = info["progress_potential"]
-            shaped = 0.9 * phi - before
-            assert info["reward_progress"] == pytest.approx(shaped.sum())
-            assert reward == pytest.approx(bare_reward + 3.0 * shaped.sum())
-            assert info["cav_reward"] == pytest.approx(bare_info["cav_reward"] + 3.0 * shaped)
-            assert (phi[info["cav_status"] != DRIVING] == 0).all()  # only CAVs on the road have a potential
-            paid += float(np.abs(shaped).sum())
-            discounted += g * shaped.sum()
-            g *= 0.9
+            phi = sumo_potential(env)
+            on_road_before, on_road = before != 0, info["cav_status"] == DRIVING
+            assert info["progress_potential"] == pytest.approx(phi)
+            assert (phi[~on_road] == 0).all()  # only CAVs on the road have a potential
+            expected = np.where(on_road_before, 0.9 * phi - before, 0.0)  # nothing in the step a CAV enters
+            assert info["cav_reward"] - bare_info["cav_reward"] == pytest.approx(3.0 * expected)
+            assert info["reward_progress"] == pytest.approx(expected.sum())
+            assert reward == pytest.approx(bare_reward + 3.0 * expected.sum())
+            entered += int((on_road & ~on_road_before).sum())
+            left += int((on_road_before & ~on_road).sum())
             before = phi
             if terminated or truncated:
                 break
-        assert paid > 0
-        assert discounted == pytest.approx(g * before.sum() - first.sum())  # it telescopes
+        # CAVs entered after the start (their entry paid nothing) and left (paid what they had left)
+        assert entered > 0 and left > 0, (entered, left)
     finally:
         env.close()
         bare.close()
@@ -83,13 +98,16 @@ def test_without_a_weight_the_progress_term_is_reported_and_not_summed(make_env)
     assert reward == pytest.approx(sum(w * info[f"reward_{t}"] for t, w in env.reward.weights.items()))
 
 
-def test_progress_shaping_needs_the_learners_discount():
+def test_progress_shaping_needs_the_learners_discount(tmp_path):
     from gitsr.rl import MADQN
 
-    env = make(gitsr.ENV_ID, w_progress=5.0, route_gamma=0.99)
     module = MADQN.__new__(MADQN)
     module.gamma = 0.98  # only the discount is read before the network
-    with pytest.raises(ValueError, match=r"route_gamma \(0.99\) must be the learner's gamma \(0.98\) .*w_progress"):
-        check_learner_on_env(module, env, gitsr.ENV_ID, per_cav_reward=True)
+    env = make(gitsr.ENV_ID, w_progress=5.0, route_gamma=0.99, network_cache=tmp_path)
+    try:
+        with pytest.raises(ValueError, match=r"route_gamma \(0.99\) must be the learner's gamma \(0.98\) .*w_progress"):
+            check_learner_on_env(module, env, gitsr.ENV_ID, per_cav_reward=True)
+    finally:
+        env.close()
     with pytest.raises(ValueError, match="w_progress"):
         make(gitsr.ENV_ID, w_progress=float("nan"))

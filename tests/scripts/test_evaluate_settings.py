@@ -222,3 +222,24 @@ def test_trials_of_several_experiments_are_one_population_only_if_they_ran_one_c
     trial("again", 1)  # driver-seed1 twice: one result file would overwrite the other
     with pytest.raises(SystemExit, match="trial names repeat"):
         script.jobs_for([tmp_path / "pilot", tmp_path / "again"], 7000, 10, tmp_path / "out", settings)
+
+
+@pytest.mark.parametrize("trained_progress", [0.0, 20.0])
+def test_the_task_reward_zeroes_the_progress_term_only_where_the_checkpoint_trained_with_it(script, tmp_path,
+                                                                                           monkeypatch, trained_progress):
+    # an evaluation's identity (what a result on disk is reused by) stays what it was for every checkpoint without
+    # the term; one trained with it is scored without it, and the references never get it
+    import gitsr.evaluation
+
+    (tmp_path / "trials" / "driver-seed0" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "trials" / "driver-seed0" / "checkpoints" / "last.ckpt").write_text("")
+    trained = {"w_success": 1000.0, "w_route": 10.0, "route_gamma": 0.98, "n_hdvs": 10}
+    if trained_progress:
+        trained["w_progress"] = trained_progress
+    monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
+        "checkpoint", "gitsr/HighwayOffRamp-v0", trained, None))
+    jobs = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {"default": {}})
+    (learned,) = [j["env_kwargs"] for j in jobs if "checkpoint" in j]
+    expected = {"w_success": 0.0, "w_route": 0.0, **({"w_progress": 0.0} if trained_progress else {})}
+    assert learned == expected
+    assert all(j["env_kwargs"] == {"n_hdvs": 10} for j in jobs if "policy" in j)

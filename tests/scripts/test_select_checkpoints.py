@@ -50,7 +50,12 @@ def test_an_experiment_without_kept_checkpoints_is_refused(script, tmp_path):
         script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {}, 0, ())
 
 
-def test_trials_without_kept_checkpoints_are_named_and_checkpoint_names_checked(script, tmp_path):
+def test_trials_without_kept_checkpoints_are_named_and_checkpoint_names_checked(script, tmp_path, monkeypatch):
+    import gitsr.evaluation
+
+    # the checkpoints' own env (read from one of them: what the task's reward zeroes)
+    monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
+        "checkpoint", "gitsr/HighwayOffRamp-v0", {"w_success": 1000.0, "w_progress": 20.0}, None))
     kept = tmp_path / "trials" / "a-seed0" / "checkpoints"
     kept.mkdir(parents=True)
     for e in (900, 1000, 1100):
@@ -60,7 +65,8 @@ def test_trials_without_kept_checkpoints_are_named_and_checkpoint_names_checked(
     assert list(per_trial) == ["a-seed0"] and list(per_trial["a-seed0"]) == [1000, 1100]  # --from 1000
     assert without == ["a-seed1"] and refs == []
     job = per_trial["a-seed0"][1100]
-    assert job["checkpoint"] == str(kept / "episode-01100.ckpt") and job["env_kwargs"]["w_success"] == 0.0
+    assert job["checkpoint"] == str(kept / "episode-01100.ckpt")
+    assert job["env_kwargs"] == {"w_success": 0.0, "w_route": 0.0, "w_progress": 0.0}
     (kept / "episode-001100.ckpt").write_bytes(b"")  # the same episode twice
     with pytest.raises(SystemExit, match="both episode 1100's checkpoint"):
         script.checkpoints(kept.parent, 0)
