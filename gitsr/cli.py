@@ -288,7 +288,7 @@ def _evaluate(args: argparse.Namespace) -> None:
 
     check_output(args.output)
     result = evaluate(args.policy, args.checkpoint, args.episodes, args.seed, args.env,
-                      parse_env_kwargs(args.env_kwargs))
+                      parse_env_kwargs(args.env_kwargs), args.speed_margin)
     if not args.per_episode:
         result.pop("per_episode")
     text = json.dumps(result, indent=2)
@@ -447,6 +447,9 @@ def main(argv: list[str] | None = None) -> None:
     ev.add_argument("--seed", type=int, default=0, help="episode k runs on seed + k")
     ev.add_argument("--per-episode", action="store_true", help="also list every episode's metrics")
     ev.add_argument("--output", help="also write the JSON to this file")
+    ev.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
+                    help="a checkpoint's greedy policy takes the fastest of its actions within M * |Q*| of its best "
+                         "(a fraction in [0, 1); default 0: the argmax)")
     ev.set_defaults(func=_evaluate)
     rd = commands.add_parser("render", help="write a top-down video (GIF or MP4) of one episode; prints its metrics")
     _add_policy_arguments(rd)

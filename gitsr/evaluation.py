@@ -42,14 +42,47 @@ class KeepPolicy:
 
 
 class GreedyPolicy:
-    """The greedy policy of a trained learner (:class:`gitsr.rl.learner.Learner`: ``act`` at epsilon 0)."""
+    """The greedy policy of a trained learner (:class:`gitsr.rl.learner.Learner`: ``act`` at epsilon 0).
 
-    def __init__(self, module) -> None:
+    ``speed_margin > 0`` (value-based learners, whose ``q_values`` it reads): each CAV takes, among its allowed
+    actions whose Q-value is within ``speed_margin * |Q*|`` of its best ``Q*``, the fastest (:func:`prefer_speed`).
+    A policy-only layer at acting time, like the env's ``route_commit``: the network is unchanged.
+    """
+
+    def __init__(self, module, speed_margin: float = 0.0) -> None:
         self.module = module.eval()
         self.rng = np.random.default_rng(0)  # unused at epsilon 0; act() wants one
+        self.speed_margin = check_speed_margin(speed_margin)
+        if self.speed_margin and not callable(getattr(module, "q_values", None)):
+            raise ValueError(f"speed_margin needs a value-based learner (one with q_values, e.g. gitsr.rl.MADQN); "
+                             f"{type(module).__name__} has none")
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if self.speed_margin:
+            return prefer_speed(self.module.q_values(obs), self.speed_margin)
         return self.module.act(obs, 0.0, self.rng)
+
+
+def check_speed_margin(speed_margin: float) -> float:
+    """``speed_margin`` as a float, refused unless finite and in ``[0, 1)``."""
+    if isinstance(speed_margin, bool) or not isinstance(speed_margin, (int, float)) or not 0.0 <= speed_margin < 1.0:
+        raise ValueError(f"speed_margin must be a number in [0, 1) (a fraction of |Q*|), got {speed_margin!r}")
+    return float(speed_margin)
+
+
+def prefer_speed(q: np.ndarray, margin: float) -> np.ndarray:
+    """Per row of ``q`` ``(..., N_ACTIONS)`` (``-inf`` where an action is not allowed), the action with the fastest
+    longitudinal part (accelerate, then maintain, then decelerate: :mod:`gitsr.envs.actions`) among those within
+    ``margin * |q*|`` of the row's best ``q*``, and among those the highest q (the first where equal). At
+    ``margin`` 0, the argmax. A row with no finite value gets action 0, as ``argmax`` gives."""
+    from gitsr.envs.actions import N_LON
+
+    q = np.asarray(q, np.float64)
+    best = q.max(-1, keepdims=True)
+    near = np.isfinite(q) & (q >= best - margin * np.abs(best))
+    lon = np.arange(q.shape[-1]) % N_LON  # 0 accelerate, 1 maintain, 2 decelerate
+    fastest = np.where(near, lon, N_LON).min(-1, keepdims=True)
+    return np.where(near & (lon == fastest), q, -np.inf).argmax(-1)
 
 
 class EpisodeHook(Protocol):
@@ -111,7 +144,7 @@ REFERENCE_POLICIES = ("random", "sumo", "keep")
 
 
 def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env_id: str | None = None,
-                   env_kwargs: dict[str, Any] | None = None) -> ResolvedPolicy:
+                   env_kwargs: dict[str, Any] | None = None, speed_margin: float = 0.0) -> ResolvedPolicy:
     """A reference policy or a checkpoint's greedy policy, with the env it runs on.
 
     A reference policy runs on ``env_id`` (default the off-ramp task) with ``env_kwargs``. A
@@ -119,13 +152,18 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
     ``env_kwargs``; a different ``env_id`` is refused, ``env_kwargs`` update its arguments; where they turn
     its shield off, its ``shield_hdv_cut_in``, a rule of that shield, goes with it);
     it is read with ``weights_only=True`` (:func:`gitsr.rl.checkpoint.load_checkpoint`), so
-    loading it runs no code from the file.
+    loading it runs no code from the file. ``speed_margin``: a checkpoint's greedy policy prefers speed among its
+    near-best actions (:class:`GreedyPolicy`); a reference policy has no Q-values to take it.
     """
     import gitsr
     from gitsr.envs import check_env_args
 
     if (policy is None) == (checkpoint is None):
         raise ValueError("give either a reference policy or a checkpoint")
+    speed_margin = check_speed_margin(speed_margin)
+    if speed_margin and checkpoint is None:
+        raise ValueError(f"speed_margin is a learned policy's (it reads its Q-values); the reference policy {policy!r} "
+                         "has none")
     if checkpoint is not None:
         from gitsr.rl.checkpoint import load_module
 
@@ -143,8 +181,9 @@ def resolve_policy(policy: str | None = None, checkpoint: str | None = None, env
         env_kwargs = {**without_shield_rule(env_kwargs),
                       **{k: given[k] for k in ("shield_hdv_cut_in", "follower_gap") if k in given}}
         _check_network_fits(checkpoint, module, trained_on, env_kwargs)
+        GreedyPolicy(module, speed_margin)  # refuses a margin the learner cannot take, before any episode
         return ResolvedPolicy(f"checkpoint:{checkpoint}", trained_on, env_kwargs,
-                              lambda n_cavs, seed: GreedyPolicy(module))
+                              lambda n_cavs, seed: GreedyPolicy(module, speed_margin))
     env_id = env_id or gitsr.ENV_ID
     check_env_args(env_id, {} if env_kwargs is None else env_kwargs)
     env_kwargs = dict(env_kwargs or {})
@@ -225,8 +264,9 @@ def check_seeds(seed: int, episodes: int) -> None:
 
 
 def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes: int = 10, seed: int = 0,
-             env_id: str | None = None, env_kwargs: dict[str, Any] | None = None) -> dict:
-    """The four metrics of a reference policy (``"random"``, ``"sumo"``) or a checkpoint's greedy policy.
+             env_id: str | None = None, env_kwargs: dict[str, Any] | None = None, speed_margin: float = 0.0) -> dict:
+    """The four metrics of a reference policy (``"random"``, ``"sumo"``) or a checkpoint's greedy policy
+    (``speed_margin``: see :class:`GreedyPolicy`; in the result where not 0).
 
     Episode ``k`` runs on seed ``seed + k``, which must stay below ``2**30``: training episodes
     are seeded from ``[2**30, 2**31)``, so evaluation never replays one. The random policy draws
@@ -235,14 +275,15 @@ def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes:
     from gitsr.envs import make
 
     check_seeds(seed, episodes)
-    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
+    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs, speed_margin)
     env = make(env_id, **env_kwargs)
     try:
         act = make_policy(_n_cavs(env), seed)
         per_episode = run_episodes(env, act, range(seed, seed + episodes))
     finally:
         env.close()
-    return {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, "episodes": episodes, "seed": seed,
+    margin = {"speed_margin": float(speed_margin)} if speed_margin else {}
+    return {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, **margin, "episodes": episodes, "seed": seed,
             "metrics": summarize(per_episode), "per_episode": per_episode}
 
 

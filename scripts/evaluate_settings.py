@@ -132,7 +132,8 @@ def run_one(job: dict[str, Any]) -> str:
     from gitsr.evaluation import _n_cavs, resolve_policy, run_episodes
 
     name, env_id, env_kwargs, make_policy = resolve_policy(job.get("policy"), job.get("checkpoint"),
-                                                           job.get("env_id"), job["env_kwargs"])
+                                                           job.get("env_id"), job["env_kwargs"],
+                                                           job.get("speed_margin", 0.0))
     env = make(env_id, **env_kwargs)
     seeds = range(job["seed"], job["seed"] + job["episodes"])
     try:
@@ -140,7 +141,8 @@ def run_one(job: dict[str, Any]) -> str:
             env, make_policy(_n_cavs(env), job["seed"]), seeds, hook=CavBookkeeping()))]
     finally:
         env.close()
-    out = {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, "seed": job["seed"],
+    margin = {"speed_margin": job["speed_margin"]} if job.get("speed_margin") else {}
+    out = {"policy": name, "env_id": env_id, "env_kwargs": env_kwargs, **margin, "seed": job["seed"],
            "episodes": job["episodes"], "setting": job["setting"], "job": identity(job), "per_episode": episodes}
     tmp = job["output"] + ".tmp"
     with open(tmp, "w") as f:
@@ -161,6 +163,8 @@ def run_all(jobs: list[dict[str, Any]], n_jobs: int) -> None:
 def identity(job: dict[str, Any]) -> dict[str, Any]:
     """What an evaluation's result depends on: a result on disk is reused only where this is the same."""
     ident = {k: job.get(k) for k in ("policy", "checkpoint", "env_id", "env_kwargs", "seed", "episodes")}
+    if job.get("speed_margin"):  # only where set: every evaluation without it keeps the identity it always had
+        ident["speed_margin"] = job["speed_margin"]
     if job.get("checkpoint"):
         stat = os.stat(job["checkpoint"])
         ident["checkpoint_stat"] = [stat.st_size, stat.st_mtime_ns]
@@ -190,10 +194,14 @@ def configuration(checkpoint: Path) -> dict[str, Any]:
 
 
 def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: Path, settings: dict[str, dict],
-             checkpoint: str = "last", references: tuple[str, ...] = REFERENCES) -> list[dict]:
+             checkpoint: str = "last", references: tuple[str, ...] = REFERENCES,
+             speed_margin: float = 0.0) -> list[dict]:
     """The evaluations of every trial of ``experiments`` (one folder, or several whose trials are one population:
     one configuration but the seed, distinct trial names) under each setting, and of the references where the
-    traffic changes."""
+    traffic changes. ``speed_margin``: the trials' greedy policies' (:class:`gitsr.evaluation.GreedyPolicy`)."""
+    from gitsr.evaluation import check_speed_margin
+
+    margin = {"speed_margin": check_speed_margin(speed_margin)} if speed_margin else {}
     folders = [experiments] if isinstance(experiments, Path) else list(experiments)
     name = f"{checkpoint}.ckpt"
     trials = []
@@ -228,7 +236,7 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
     for setting, kwargs in settings.items():
         env_kwargs = {**task_reward(trained.env_kwargs), **kwargs}
         for t in trials:
-            jobs.append({"checkpoint": str(t / "checkpoints" / name), "env_kwargs": env_kwargs, "seed": seed,
+            jobs.append({"checkpoint": str(t / "checkpoints" / name), "env_kwargs": env_kwargs, **margin, "seed": seed,
                          "episodes": episodes, "setting": setting, "trial": t.name,
                          "output": str(output / f"{slug(setting)}--{t.name}.json")})
         if kwargs and set(kwargs) <= set(NOT_FOR_REFERENCES):
@@ -328,13 +336,16 @@ def main(argv: list[str] | None = None) -> int:
                              "kept it), selected (scripts/select_checkpoints.py chose it) or episode-<e>")
     parser.add_argument("--settings", type=json.loads, default=None,
                         help="a JSON object, name -> env arguments, instead of the built-in settings")
+    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
+                        help="each trial's greedy policy takes the fastest of its actions within M * |Q*| of its best "
+                             "(gitsr.evaluation.GreedyPolicy; default 0: the argmax)")
     args = parser.parse_args(argv)
     from gitsr.evaluation import check_seeds
 
     check_seeds(args.seed, args.episodes)
     args.output.mkdir(parents=True, exist_ok=True)
     jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS, args.checkpoint,
-                    tuple(args.references))
+                    tuple(args.references), args.speed_margin)
     run_all(jobs, args.jobs)
     summary = summarise(jobs)
     (args.output / "summary.md").write_text(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, "

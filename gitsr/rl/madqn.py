@@ -134,15 +134,24 @@ class MADQN(L.LightningModule):
         else:
             action = rng.integers(0, n_actions, shape)
         if not explore.all():
-            batch = {k: torch.as_tensor(obs[k]) for k in self.obs_keys}
-            if self.device.type != "cpu":
-                batch = to_device(batch, self.device)
-            q = self.q_network(batch)
-            if self.action_masking:
-                q = q.masked_fill(~batch["action_mask"].bool(), -torch.inf)
-            greedy = q.argmax(-1).cpu().numpy()
+            greedy = self._masked_q(obs).argmax(-1).cpu().numpy()
             action = np.where(explore, action, greedy)
         return action
+
+    @torch.no_grad()
+    def q_values(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """``(n_agents, n_actions)`` float32: each CAV's Q-values in one (unbatched) env observation, ``-inf``
+        where the action mask forbids (with ``action_masking``): what the greedy policy takes the argmax of."""
+        return self._masked_q({k: v[None] for k, v in obs.items()})[0].float().cpu().numpy()
+
+    def _masked_q(self, obs: dict[str, np.ndarray]) -> Tensor:
+        batch = {k: torch.as_tensor(obs[k]) for k in self.obs_keys}
+        if self.device.type != "cpu":
+            batch = to_device(batch, self.device)
+        q = self.q_network(batch)
+        if self.action_masking:
+            q = q.masked_fill(~batch["action_mask"].bool(), -torch.inf)
+        return q
 
     def transfer_batch_to_device(self, batch: dict, device: torch.device, dataloader_idx: int) -> dict:
         if device.type == "cpu":  # the sampled batch is already there: skip Lightning's walk over ~20 tensors
