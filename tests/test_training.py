@@ -64,6 +64,34 @@ def test_evaluate_loads_the_checkpoint(first_run):
     assert bad.returncode == 2 and "2**30" in bad.stderr
 
 
+def test_a_checkpoints_q_values_are_what_its_greedy_policy_takes_and_the_margin_is_kept(first_run):
+    import numpy as np
+
+    from gitsr.envs import make
+    from gitsr.evaluation import GreedyPolicy, prefer_speed
+    from gitsr.rl.checkpoint import load_module
+
+    ckpt = first_run / "checkpoints" / "last.ckpt"
+    module, data = load_module(str(ckpt))
+    env = make(data.get("env_id"), **(data.get("env_kwargs") or {}))
+    try:
+        obs, _ = env.reset(seed=0)
+        for _ in range(5):
+            q = module.q_values(obs)
+            assert q.shape == (env.unwrapped.n_cavs, 9) and np.isfinite(q).any(-1).all()
+            greedy = GreedyPolicy(module)(obs)
+            assert greedy.tolist() == q.argmax(-1).tolist()
+            assert GreedyPolicy(module, speed_margin=0.2)(obs).tolist() == prefer_speed(q, 0.2).tolist()
+            obs, *_ = env.step(greedy)
+    finally:
+        env.close()
+    proc = gitsr("evaluate", "--checkpoint", str(ckpt), "--episodes", "1", "--seed", "0", "--speed-margin", "0.05")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads(proc.stdout)["speed_margin"] == 0.05
+    bad = gitsr("evaluate", "--policy", "sumo", "--episodes", "1", "--speed-margin", "0.05")
+    assert bad.returncode != 0 and "the reference policy 'sumo' has none" in bad.stderr
+
+
 def test_same_seed_gives_the_same_losses(first_run, tmp_path):
     again = fit(tmp_path)
     assert column(metrics(again), "train/loss") == column(metrics(first_run), "train/loss")

@@ -243,3 +243,22 @@ def test_the_task_reward_zeroes_the_progress_term_only_where_the_checkpoint_trai
     expected = {"w_success": 0.0, "w_route": 0.0, **({"w_progress": 0.0} if trained_progress else {})}
     assert learned == expected
     assert all(j["env_kwargs"] == {"n_hdvs": 10} for j in jobs if "policy" in j)
+
+
+def test_a_speed_margin_goes_to_the_learned_jobs_and_their_identity_only(script, tmp_path, monkeypatch):
+    import gitsr.evaluation
+
+    (tmp_path / "trials" / "driver-seed0" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "trials" / "driver-seed0" / "checkpoints" / "last.ckpt").write_text("")
+    monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
+        "checkpoint", "gitsr/HighwayOffRamp-v0", {"n_hdvs": 10}, None))
+    plain = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {"default": {}}, references=("sumo",))
+    assert all("speed_margin" not in j and "speed_margin" not in script.identity(j) for j in plain)
+    jobs = script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {"default": {}}, references=("sumo",),
+                           speed_margin=0.02)
+    (learned,) = [j for j in jobs if "checkpoint" in j]
+    (ref,) = [j for j in jobs if "policy" in j]
+    assert learned["speed_margin"] == 0.02 and script.identity(learned)["speed_margin"] == 0.02
+    assert "speed_margin" not in ref  # SUMO's driver has no Q-values
+    with pytest.raises(ValueError, match="speed_margin must be"):
+        script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {"default": {}}, speed_margin=-1.0)
