@@ -53,9 +53,11 @@ class GreedyPolicy:
         self.module = module.eval()
         self.rng = np.random.default_rng(0)  # unused at epsilon 0; act() wants one
         self.speed_margin = check_speed_margin(speed_margin)
-        if self.speed_margin and not callable(getattr(module, "q_values", None)):
-            raise ValueError(f"speed_margin needs a value-based learner (one with q_values, e.g. gitsr.rl.MADQN); "
-                             f"{type(module).__name__} has none")
+        if self.speed_margin and not (callable(getattr(module, "q_values", None))
+                                      and getattr(module, "q_values_are_returns", False)):
+            raise ValueError(f"speed_margin needs a value-based learner whose per-CAV Q-values are returns (one with "
+                             f"q_values, e.g. gitsr.rl.MADQN; QMIX's are its mixer's inputs); {type(module).__name__} "
+                             "has none")
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         if self.speed_margin:
@@ -74,12 +76,17 @@ def prefer_speed(q: np.ndarray, margin: float) -> np.ndarray:
     """Per row of ``q`` ``(..., N_ACTIONS)`` (``-inf`` where an action is not allowed), the action with the fastest
     longitudinal part (accelerate, then maintain, then decelerate: :mod:`gitsr.envs.actions`) among those within
     ``margin * |q*|`` of the row's best ``q*``, and among those the highest q (the first where equal). At
-    ``margin`` 0, the argmax. A row with no finite value gets action 0, as ``argmax`` gives."""
+    ``margin`` 0, the argmax, exact ties going to the faster; the margin is relative, so where ``q*`` is 0 it
+    keeps exact ties only. A row with no finite value gets action 0, as ``argmax`` gives; a NaN or ``+inf`` Q-value
+    (a broken network) is refused."""
     from gitsr.envs.actions import N_LON
 
     q = np.asarray(q, np.float64)
+    if np.isnan(q).any() or np.isposinf(q).any():
+        raise ValueError(f"Q-values must be finite or -inf (a forbidden action), got {q.tolist()}")
     best = q.max(-1, keepdims=True)
-    near = np.isfinite(q) & (q >= best - margin * np.abs(best))
+    with np.errstate(invalid="ignore"):  # a row of -inf only: -inf - 0 * inf
+        near = np.isfinite(q) & (q >= best - margin * np.abs(best))
     lon = np.arange(q.shape[-1]) % N_LON  # 0 accelerate, 1 maintain, 2 decelerate
     fastest = np.where(near, lon, N_LON).min(-1, keepdims=True)
     return np.where(near & (lon == fastest), q, -np.inf).argmax(-1)

@@ -216,7 +216,8 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
                          "would overwrite each other; evaluate them to separate --output folders")
     from gitsr.evaluation import resolve_policy
 
-    trained = resolve_policy(checkpoint=str(trials[0] / "checkpoints" / name))  # the references' task
+    # the references' task; and a margin the learner cannot take is refused here, before any worker starts
+    trained = resolve_policy(checkpoint=str(trials[0] / "checkpoints" / name), speed_margin=speed_margin)
     env_id = trained.env_id
     if len(folders) > 1:  # one population: the same learner and data configuration but the seed
         first = configuration(trials[0] / "checkpoints" / name)
@@ -348,8 +349,9 @@ def main(argv: list[str] | None = None) -> int:
                     tuple(args.references), args.speed_margin)
     run_all(jobs, args.jobs)
     summary = summarise(jobs)
+    margin = f", speed margin {args.speed_margin}" if args.speed_margin else ""
     (args.output / "summary.md").write_text(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, "
-                                            f"{', '.join(map(str, args.experiment))}\n\n" + summary)
+                                            f"{', '.join(map(str, args.experiment))}{margin}\n\n" + summary)
     print(summary)
     return 0
 

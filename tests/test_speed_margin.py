@@ -32,6 +32,8 @@ def test_the_fastest_of_the_near_best_actions_then_the_highest_q():
 class FakeQ:
     """What GreedyPolicy reads of a value-based learner: eval() and q_values(obs)."""
 
+    q_values_are_returns = True
+
     def __init__(self, q):
         self.q = q
 
@@ -68,3 +70,48 @@ def test_a_margin_needs_q_values():
         GreedyPolicy(PolicyOnly(), speed_margin=0.01)
     with pytest.raises(ValueError, match="the reference policy 'sumo' has none"):
         resolve_policy("sumo", speed_margin=0.01)
+
+
+def test_a_masked_madqns_q_values_are_what_its_greedy_policy_takes_and_the_margin_keeps_to_the_mask():
+    import torch
+
+    from gitsr.encoders import SceneTransformer
+    from gitsr.models import GridBranch, QNetwork
+    from gitsr.rl import MADQN
+    from gitsr.testing import random_obs
+
+    torch.manual_seed(0)
+    m = MADQN(QNetwork([GridBranch(SceneTransformer(153, embed_dim=16, heads=2, head_dim=8))], head_hidden=[32]),
+              action_masking=True).eval()
+    rng = np.random.default_rng(0)
+    changed = 0
+    for _ in range(50):
+        obs = {k: v for k, v in random_obs(rng).items()}
+        mask = rng.random((4, 9)) < 0.5
+        mask[:, compose(LAT_KEEP, LON_DECELERATE)] = True  # as the env's mask: keep lane and brake always allowed
+        obs["action_mask"] = mask.astype(np.int8)
+        q = m.q_values(obs)
+        assert q.dtype == np.float32 and q.shape == (4, 9)
+        assert np.isneginf(q[~mask]).all() and np.isfinite(q[mask]).all()
+        assert m.act(obs, 0.0, np.random.default_rng(1)).tolist() == q.argmax(-1).tolist()
+        chosen = GreedyPolicy(m, speed_margin=0.5)(obs)
+        assert mask[np.arange(4), chosen].all()  # never a forbidden action
+        changed += int((chosen != q.argmax(-1)).sum())
+    assert changed > 0  # the margin did choose otherwise somewhere: the comparison above meant something
+
+
+def test_the_margin_is_refused_for_qmix_and_broken_q_values():
+    from gitsr.encoders import TokenMLP
+    from gitsr.models import FeatureListBranch, QNetwork, VDNMixer
+    from gitsr.rl import QMIX
+
+    qmix = QMIX(QNetwork([FeatureListBranch(TokenMLP(None, out_dim=8))], head_hidden=[8]), mixer=VDNMixer())
+    GreedyPolicy(qmix)  # its argmax is fine: each CAV greedy on its own Q is greedy for the team
+    with pytest.raises(ValueError, match="QMIX's are its mixer's inputs"):
+        GreedyPolicy(qmix, speed_margin=0.01)
+    for bad in (np.nan, np.inf):
+        q = np.zeros((1, 9))
+        q[0, 3] = bad
+        with pytest.raises(ValueError, match="Q-values must be finite or -inf"):
+            prefer_speed(q, 0.01)
+    assert prefer_speed(np.full((1, 9), NO), 0.01).tolist() == [0]  # nothing allowed at all: as argmax

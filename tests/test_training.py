@@ -68,7 +68,7 @@ def test_a_checkpoints_q_values_are_what_its_greedy_policy_takes_and_the_margin_
     import numpy as np
 
     from gitsr.envs import make
-    from gitsr.evaluation import GreedyPolicy, prefer_speed
+    from gitsr.evaluation import GreedyPolicy, resolve_policy
     from gitsr.rl.checkpoint import load_module
 
     ckpt = first_run / "checkpoints" / "last.ckpt"
@@ -78,11 +78,14 @@ def test_a_checkpoints_q_values_are_what_its_greedy_policy_takes_and_the_margin_
         obs, _ = env.reset(seed=0)
         for _ in range(5):
             q = module.q_values(obs)
-            assert q.shape == (env.unwrapped.n_cavs, 9) and np.isfinite(q).any(-1).all()
+            assert q.shape == (env.unwrapped.n_cavs, 9) and np.isfinite(q).all()  # quick.yaml masks no action
             greedy = GreedyPolicy(module)(obs)
             assert greedy.tolist() == q.argmax(-1).tolist()
-            assert GreedyPolicy(module, speed_margin=0.2)(obs).tolist() == prefer_speed(q, 0.2).tolist()
             obs, *_ = env.step(greedy)
+        # the margin reaches the policy an evaluation runs
+        resolved = resolve_policy(checkpoint=str(ckpt), speed_margin=0.05)
+        assert resolved.make_policy(env.unwrapped.n_cavs, 0).speed_margin == 0.05
+        assert resolve_policy(checkpoint=str(ckpt)).make_policy(env.unwrapped.n_cavs, 0).speed_margin == 0.0
     finally:
         env.close()
     proc = gitsr("evaluate", "--checkpoint", str(ckpt), "--episodes", "1", "--seed", "0", "--speed-margin", "0.05")

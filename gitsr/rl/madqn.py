@@ -138,6 +138,9 @@ class MADQN(L.LightningModule):
             action = np.where(explore, action, greedy)
         return action
 
+    #: each CAV's Q-value is its own return estimate, on one scale across CAVs (gitsr.evaluation's speed_margin)
+    q_values_are_returns = True
+
     @torch.no_grad()
     def q_values(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """``(n_agents, n_actions)`` float32: each CAV's Q-values in one (unbatched) env observation, ``-inf``

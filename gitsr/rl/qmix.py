@@ -37,6 +37,8 @@ class QMIX(MADQN):
 
     #: one team value: ReplayDataModule(per_cav_reward=True) is refused before training
     team_reward_only = True
+    #: each CAV's Q is a mixer input, not a return on a fixed scale: no speed_margin (gitsr.evaluation.GreedyPolicy)
+    q_values_are_returns = False
 
     def __init__(self, q_network: nn.Module, mixer: nn.Module | None = None,
                  optimizer: OptimizerCallable = torch.optim.Adam, gamma: float = 0.9, double_dqn: bool = False,

@@ -262,3 +262,12 @@ def test_a_speed_margin_goes_to_the_learned_jobs_and_their_identity_only(script,
     assert "speed_margin" not in ref  # SUMO's driver has no Q-values
     with pytest.raises(ValueError, match="speed_margin must be"):
         script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {"default": {}}, speed_margin=-1.0)
+    # a result written before the margin existed is reused without one, and refused with one
+    (tmp_path / "out").mkdir()
+    (old_job,) = [j for j in plain if "checkpoint" in j]
+    old_identity = {k: old_job.get(k) for k in ("policy", "checkpoint", "env_id", "env_kwargs", "seed", "episodes")}
+    old_identity["checkpoint_stat"] = script.identity(old_job)["checkpoint_stat"]
+    Path(old_job["output"]).write_text(json.dumps({"job": old_identity, "per_episode": []}))
+    assert script.reusable(old_job)
+    with pytest.raises(SystemExit, match="holds another evaluation"):
+        script.reusable(learned)
