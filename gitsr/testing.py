@@ -10,7 +10,8 @@ import torch
 
 from gitsr.envs.observation import ObservationBuilder, SceneGeometry, VehicleState
 
-__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "scene", "PickleTrap", "time_updates", "rss_mib"]
+__all__ = ["GEO", "N_VEHICLES", "random_obs", "obs_batch", "permute_cavs", "scene", "place_cavs", "PickleTrap",
+           "time_updates", "rss_mib"]
 
 GEO = SceneGeometry(road_length=400.0, n_lanes=3, v_max=25.0, n_cavs=4, n_exits=2)
 N_VEHICLES = 14
@@ -40,6 +41,15 @@ def scene(*vehicles: tuple[float, float, int]) -> VehicleState:
     for k, (x, v, lane) in enumerate(vehicles):
         s.x[k], s.v[k], s.lane[k] = x, v, lane
     return s
+
+
+def place_cavs(env, rows) -> None:
+    """Put a hand-built scene into a built env's state (no SUMO step): ``(slot, x, lane)`` of the CAVs on the road,
+    every other slot off it; for the env's potentials and masks, which read only that state."""
+    s = VehicleState.empty(env.n_vehicles)
+    for k, x, lane in rows:
+        s.present[k], s.x[k], s.lane[k] = True, x, lane
+    env._state = s
 
 
 def permute_cavs(obs: dict, perm: list[int]) -> dict:

@@ -7,17 +7,14 @@ import pytest
 
 import gitsr
 from gitsr.envs import make
-from gitsr.envs.observation import VehicleState
+from gitsr.testing import place_cavs
 from gitsr.envs.tracker import DRIVING
 from gitsr.rl.data import check_learner_on_env
 
 
 def scene(env, rows):
     """rows: (slot, x, lane) of the CAVs on the road; the others are not."""
-    s = VehicleState.empty(env.n_vehicles)
-    for k, x, lane in rows:
-        s.present[k], s.x[k], s.lane[k] = True, x, lane
-    env._state = s
+    place_cavs(env, rows)
     return env.progress_potential()
 
 

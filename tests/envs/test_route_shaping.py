@@ -6,7 +6,7 @@ import pytest
 
 import gitsr
 from gitsr.envs import make
-from gitsr.envs.observation import VehicleState
+from gitsr.testing import place_cavs
 from gitsr.envs.actions import LAT_KEEP, LAT_LEFT, LAT_RIGHT, LON_DECELERATE, LON_MAINTAIN, compose
 from gitsr.envs.sumo import Departure
 from gitsr.envs.tracker import DRIVING, EXITED
@@ -14,10 +14,7 @@ from gitsr.envs.tracker import DRIVING, EXITED
 
 def scene(env, rows):
     """rows: (slot, x, lane) of the CAVs on the road; the others are not."""
-    s = VehicleState.empty(env.n_vehicles)
-    for k, x, lane in rows:
-        s.present[k], s.x[k], s.lane[k] = True, x, lane
-    env._state = s
+    place_cavs(env, rows)
     return env.route_potential()
 
 
