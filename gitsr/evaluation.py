@@ -295,12 +295,14 @@ def evaluate(policy: str | None = None, checkpoint: str | None = None, episodes:
 
 
 def render_episode(output: str, policy: str | None = None, checkpoint: str | None = None, seed: int = 0,
-                   env_id: str | None = None, env_kwargs: dict[str, Any] | None = None) -> dict:
+                   env_id: str | None = None, env_kwargs: dict[str, Any] | None = None,
+                   speed_margin: float = 0.0) -> dict:
     """Play one episode on seed ``seed`` and write its top-down view as an animated GIF or an MP4.
 
     The video has one frame for the start and one per step, at the simulation's pace; the
     format follows the suffix (``.gif``, or ``.mp4``: H.264 through the ffmpeg that
-    ``imageio-ffmpeg`` bundles). Returns the episode's metrics with ``steps`` and ``frames``.
+    ``imageio-ffmpeg`` bundles). Returns the episode's metrics with ``steps`` and ``frames``
+    (and ``speed_margin``, a checkpoint's greedy policy's: see :class:`GreedyPolicy`, where not 0).
     """
     from pathlib import Path
 
@@ -314,7 +316,7 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
     if isinstance(env_kwargs, dict) and "render_mode" in env_kwargs:
         raise ValueError(f"render sets the env's render_mode itself ('rgb_array': the video's frames); leave it out "
                          f"of the env arguments (got render_mode={env_kwargs['render_mode']!r})")
-    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
+    name, env_id, env_kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs, speed_margin)
     env = make(env_id, **{**env_kwargs, "render_mode": "rgb_array"})  # over a checkpoint's own, if it has one
     try:
         act = make_policy(_n_cavs(env), seed)
@@ -331,7 +333,8 @@ def render_episode(output: str, policy: str | None = None, checkpoint: str | Non
     finally:
         env.close()
     write_video(output, frames, fps)
-    return {"policy": name, "seed": seed, "output": str(output), "steps": steps, "frames": len(frames),
+    margin = {"speed_margin": float(speed_margin)} if speed_margin else {}
+    return {"policy": name, **margin, "seed": seed, "output": str(output), "steps": steps, "frames": len(frames),
             "metrics": info["metrics"]}
 
 

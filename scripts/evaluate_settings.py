@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from gitsr.envs.config import POLICY_ONLY
+from gitsr.envs.config import POLICY_ONLY, TRAINING_ONLY, task_reward
 
 #: name -> env arguments over the checkpoint's own, under the task's own reward (no success bonus, no shaping)
 SETTINGS: dict[str, dict[str, Any]] = {
@@ -48,22 +48,14 @@ SETTINGS: dict[str, dict[str, Any]] = {
     "departures in 5 s": {"depart_window": 5.0},
     "departures in 20 s": {"depart_window": 20.0},
 }
-TASK_REWARD = {"w_success": 0.0, "w_route": 0.0}
-
-
-def task_reward(trained_env_kwargs: dict[str, Any]) -> dict[str, float]:
-    """The env arguments that score a checkpoint under its task's own reward: :data:`TASK_REWARD`, and
-    ``w_progress: 0`` where the checkpoint trained with that term (only there, so that the evaluations of every
-    other checkpoint keep the identity, :func:`identity`, they always had)."""
-    return {**TASK_REWARD, **({"w_progress": 0.0} if trained_env_kwargs.get("w_progress") else {})}
 REFERENCES = ("sumo", "keep", "random")
 #: the failures of a CAV that is in the episode (CavStatus codes; ABSENT CAVs are not counted, EXITED succeeded)
 STATUS = {0: "never departed", 1: "still driving at truncation", 3: "collided", 4: "missed its goal"}
 ABSENT = 5
 #: the checkpoint's env arguments the references do not take: the learned system's own (what it observes, its
 #: safety layer, its training reward) and where files go; what is left (the traffic) is the references' task too
-NOT_FOR_REFERENCES = (*POLICY_ONLY, "cav_safety", "shield_hdv_cut_in", "follower_gap", "w_success", "w_route", "w_progress",
-                      "route_gamma", "route_horizon", "network_cache", "render_mode", "sumo_backend")
+NOT_FOR_REFERENCES = (*POLICY_ONLY, *TRAINING_ONLY, "cav_safety", "shield_hdv_cut_in", "follower_gap", "route_gamma",
+                      "route_horizon", "network_cache", "render_mode", "sumo_backend")
 
 
 def reference_kwargs(trained_env_kwargs: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[str, Any]:

@@ -22,8 +22,9 @@ import numpy as np
 
 
 def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: float,
-          env_kwargs: dict[str, Any]) -> dict[str, list[dict[str, float]]]:
-    """outcome ("succeeded" / "failed") -> one record per CAV that had lanes to cross inside the window."""
+          env_kwargs: dict[str, Any], speed_margin: float = 0.0) -> dict[str, list[dict[str, float]]]:
+    """outcome ("succeeded" / "failed") -> one record per CAV that had lanes to cross inside the window
+    (``speed_margin``: the checkpoint's greedy policy with that margin, :class:`gitsr.evaluation.GreedyPolicy`)."""
     import torch
 
     torch.set_num_threads(1)
@@ -32,8 +33,10 @@ def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: floa
     from gitsr.envs.tracker import ABSENT, EXITED
     from gitsr.evaluation import _n_cavs, resolve_policy
 
-    task_reward = {"w_success": 0.0, "w_route": 0.0, "w_progress": 0.0}
-    _, env_id, kwargs, make_policy = resolve_policy(None, checkpoint, None, {**task_reward, **env_kwargs})
+    from gitsr.envs.config import task_reward
+
+    _, env_id, kwargs, make_policy = resolve_policy(None, checkpoint, None, {**task_reward(), **env_kwargs},
+                                                    speed_margin)
     env = make(env_id, **kwargs)
     task = env.unwrapped
     if not task.masks_actions:
@@ -139,12 +142,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window", type=float, default=100.0, help="metres before the point of no return")
     parser.add_argument("--beside", type=float, default=40.0, help="metres either side counted as beside")
     parser.add_argument("--env-kwargs", type=json.loads, default={})
+    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
+                        help="the greedy policy takes its fastest action within M * |Q*| of its best (default 0)")
     args = parser.parse_args(argv)
     results: dict[str, list[dict[str, float]]] = {"succeeded": [], "failed": []}
     for ckpt in args.checkpoint:
-        for outcome, rows in trace(ckpt, args.seed, args.episodes, args.window, args.beside, args.env_kwargs).items():
+        for outcome, rows in trace(ckpt, args.seed, args.episodes, args.window, args.beside, args.env_kwargs,
+                                     args.speed_margin).items():
             results[outcome] += rows
-    print(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, {len(args.checkpoint)} checkpoint(s)\n")
+    margin = f", speed margin {args.speed_margin:g}" if args.speed_margin else ""
+    print(f"Seeds {args.seed}-{args.seed + args.episodes - 1}, {len(args.checkpoint)} checkpoint(s){margin}\n")
     print(table(results, args.window))
     return 0
 

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gitsr.envs.config import task_reward
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import evaluate_settings as es  # noqa: E402  (a script beside this one: its evaluation job and its bookkeeping)
 
@@ -84,7 +86,7 @@ def jobs_for(experiment: Path, seed: int, episodes: int, output: Path, env_kwarg
     from gitsr.evaluation import resolve_policy
 
     trained = resolve_policy(checkpoint=str(next(p for kept in found.values() for p in kept.values())))
-    kwargs = {**es.task_reward(trained.env_kwargs), **env_kwargs}
+    kwargs = {**task_reward(trained.env_kwargs), **env_kwargs}
     per_trial: dict[str, dict[int, dict]] = {
         name: {e: {"checkpoint": str(path), "env_kwargs": kwargs, "seed": seed, "episodes": episodes,
                    "setting": "validation", "trial": name, "output": str(output / f"{name}--episode-{e:05d}.json")}

@@ -33,17 +33,19 @@ Cell = tuple[int, int, int]  # (CAV type, stretch index, lane row)
 
 
 def profile(policy: str | None, checkpoint: str | None, env_id: str | None, seed: int, episodes: int, bin_m: float,
-            env_kwargs: dict[str, Any], slow: float = 0.0) -> tuple[str, dict[Cell, list[float]], dict[str, int]]:
+            env_kwargs: dict[str, Any], slow: float = 0.0,
+            speed_margin: float = 0.0) -> tuple[str, dict[Cell, list[float]], dict[str, int]]:
     """The env's id, cell -> [sum of speeds, CAV-steps] over ``episodes`` episodes of seeds ``seed, seed + 1,
     ...``, and the slow CAV-steps' counts (``--slow``; zeros where ``slow`` is 0 or the env has no action mask):
-    ``steps``, ``allowed`` (a change toward the goal lane allowed by the mask), ``chosen``, ``executed``."""
+    ``steps``, ``allowed`` (a change toward the goal lane allowed by the mask), ``chosen``, ``executed``.
+    ``speed_margin``: a checkpoint's greedy policy with that margin (:class:`gitsr.evaluation.GreedyPolicy`)."""
     import torch
 
     torch.set_num_threads(1)
     from gitsr.envs import make
     from gitsr.evaluation import _n_cavs, resolve_policy
 
-    _, env_id, kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs)
+    _, env_id, kwargs, make_policy = resolve_policy(policy, checkpoint, env_id, env_kwargs, speed_margin)
     env = make(env_id, **kwargs)
     task = env.unwrapped
     from gitsr.envs.actions import LAT_KEEP, LON_ACCELERATE, LON_DECELERATE, LON_MAINTAIN, N_LAT, N_LON, compose, split
@@ -139,18 +141,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env-kwargs", type=json.loads, default={}, help="a JSON object updating the env")
     parser.add_argument("--slow", type=float, default=0.0,
                         help="m/s: also count the learned CAVs' steps under it short of their goal lane (see above)")
+    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
+                        help="the greedy policy takes its fastest action within M * |Q*| of its best (default 0)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or not np.isfinite(args.bin) or args.bin <= 0:
         raise SystemExit("--episodes must be at least 1 and --bin a positive number of metres")
     if not np.isfinite(args.slow) or args.slow < 0:
         raise SystemExit(f"--slow must be a speed of at least 0 m/s, got {args.slow}")
-    from gitsr.envs.config import reference_env_kwargs
+    from gitsr.envs.config import reference_env_kwargs, task_reward
 
-    kwargs = {"w_success": 0.0, "w_route": 0.0, "w_progress": 0.0, **args.env_kwargs}
-    env_id, learned, waits = profile(None, args.checkpoint, None, args.seed, args.episodes, args.bin, kwargs, args.slow)
+    kwargs = {**task_reward(), **args.env_kwargs}
+    env_id, learned, waits = profile(None, args.checkpoint, None, args.seed, args.episodes, args.bin, kwargs, args.slow,
+                                     args.speed_margin)
     # SUMO's driver on the task with the same traffic: the given arguments, less what only a learned policy reads
     _, sumo, _ = profile("sumo", None, env_id, args.seed, args.episodes, args.bin, reference_env_kwargs(kwargs))
-    print(f"{args.checkpoint} on {env_id}, seeds {args.seed}-{args.seed + args.episodes - 1}\n")
+    margin = f", speed margin {args.speed_margin:g}" if args.speed_margin else ""
+    print(f"{args.checkpoint}{margin} on {env_id}, seeds {args.seed}-{args.seed + args.episodes - 1}\n")
     print(table(learned, sumo, args.bin))
     if args.slow > 0:
         print("\n" + slow_line(waits, args.slow))

@@ -116,6 +116,16 @@ def test_render_refuses_a_render_mode_of_its_own(capsys):
         assert err.startswith("gitsr render: error: render sets the env's render_mode itself") and repr(mode) in err
 
 
+@pytest.mark.parametrize("command", ["evaluate", "render"])
+def test_a_speed_margin_is_refused_for_a_reference_policy_and_out_of_range(command, capsys, tmp_path):
+    output = tmp_path / "new" / ("x.gif" if command == "render" else "x.json")
+    err = main_error(capsys, command, "--policy", "keep", "--speed-margin", "0.02", "--output", str(output))
+    assert err.startswith(f"gitsr {command}: error: speed_margin is a learned policy's")
+    err = main_error(capsys, command, "--policy", "keep", "--speed-margin", "1", "--output", str(output))
+    assert err.startswith(f"gitsr {command}: error: speed_margin must be a number in [0, 1)")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_refused_video_format_leaves_no_folder(capsys, tmp_path):
     err = main_error(capsys, "render", "--policy", "keep", "--output", str(tmp_path / "newdir" / "x.png"))
     assert "render writes .gif or .mp4 videos" in err

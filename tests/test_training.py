@@ -64,7 +64,7 @@ def test_evaluate_loads_the_checkpoint(first_run):
     assert bad.returncode == 2 and "2**30" in bad.stderr
 
 
-def test_a_checkpoints_q_values_are_what_its_greedy_policy_takes_and_the_margin_is_kept(first_run):
+def test_a_checkpoints_q_values_are_what_its_greedy_policy_takes_and_the_margin_is_kept(first_run, tmp_path):
     import numpy as np
 
     from gitsr.envs import make
@@ -91,6 +91,10 @@ def test_a_checkpoints_q_values_are_what_its_greedy_policy_takes_and_the_margin_
     proc = gitsr("evaluate", "--checkpoint", str(ckpt), "--episodes", "1", "--seed", "0", "--speed-margin", "0.05")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads(proc.stdout)["speed_margin"] == 0.05
+    gif = tmp_path / "margin.gif"
+    proc = gitsr("render", "--checkpoint", str(ckpt), "--seed", "0", "--speed-margin", "0.05", "--output", str(gif))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads(proc.stdout)["speed_margin"] == 0.05 and gif.stat().st_size > 0
     bad = gitsr("evaluate", "--policy", "sumo", "--episodes", "1", "--speed-margin", "0.05")
     assert bad.returncode != 0 and "the reference policy 'sumo' has none" in bad.stderr
 

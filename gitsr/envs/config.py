@@ -28,7 +28,7 @@ from gitsr.envs.arguments import Number, check_numbers
 from gitsr.envs.sumo import BACKENDS
 
 __all__ = ["TaskConfig", "OffRampConfig", "MergeConfig", "OWNED_SUMO_OPTIONS", "CAV_SAFETY_MODES", "POLICY_ONLY",
-           "reference_env_kwargs", "without_shield_rule"]
+           "TRAINING_ONLY", "reference_env_kwargs", "task_reward", "without_shield_rule"]
 
 C = TypeVar("C", bound="TaskConfig")
 
@@ -56,6 +56,26 @@ FOLLOWER_GAPS = ("brake", "idm")
 #: env arguments only a learned policy reads: its action mask (and the route mask, which is part of it) and its
 #: route input. The reference policies (random, keep lane, SUMO's driver) read neither.
 POLICY_ONLY = ("action_mask", "route_observation", "route_mask", "route_commit")
+#: reward weights only training adds to a task's own reward (every task's default is 0): the success bonus and
+#: the potential-based route and progress shaping. A policy is scored under its task's own reward with them 0.
+TRAINING_ONLY = ("w_success", "w_route", "w_progress")
+#: of those, the weights every evaluation has always zeroed by name; the others are named only where a policy
+#: trained with them, so that the evaluations recorded before they existed keep their identities
+_ALWAYS_ZEROED = ("w_success", "w_route")
+
+
+def task_reward(trained_env_kwargs: Mapping[str, Any] | None = None) -> dict[str, float]:
+    """The env arguments that score a policy under its task's own reward: each :data:`TRAINING_ONLY` weight 0.
+
+    Args:
+        trained_env_kwargs: the env arguments the policy trained with. Given, ``w_success`` and ``w_route`` are
+            zeroed always and every other training-only weight only where the policy trained with it non-zero
+            (the same env, and the argument sets, and so the identities, of evaluations recorded before that
+            weight existed). ``None``: every training-only weight is zeroed.
+    """
+    if trained_env_kwargs is None:
+        return {k: 0.0 for k in TRAINING_ONLY}
+    return {k: 0.0 for k in TRAINING_ONLY if k in _ALWAYS_ZEROED or trained_env_kwargs.get(k)}
 
 
 def reference_env_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:

@@ -104,3 +104,31 @@ def test_a_configuration_through_make_and_gymnasium(tmp_path):
             assert env.config == dataclasses.replace(cfg, n_hdvs=0)
         finally:
             env.close()
+
+
+def test_the_training_only_weights_are_every_shared_reward_weight_off_by_default():
+    # a new success bonus or shaping term must be zeroed wherever a policy is scored under its task's own reward
+    from gitsr.envs.config import TRAINING_ONLY
+
+    off = {f.name for f in dataclasses.fields(TaskConfig) if f.name.startswith("w_") and f.default == 0.0}
+    assert set(TRAINING_ONLY) == off
+    weighted = {f.name for cls in (OffRampConfig, MergeConfig) for f in dataclasses.fields(cls)
+                if f.name.startswith("w_") and f.default != 0.0}
+    assert weighted == {"w_speed", "w_collision", "w_intention", "w_merge"}  # the paper's terms stay
+
+
+@pytest.mark.parametrize("trained, zeroed", [
+    (None, {"w_success", "w_route", "w_progress"}),
+    ({}, {"w_success", "w_route"}),
+    ({"w_success": 1000.0, "w_route": 10.0}, {"w_success", "w_route"}),
+    ({"w_progress": 20.0}, {"w_success", "w_route", "w_progress"}),
+    ({"w_progress": 0.0, "n_hdvs": 6}, {"w_success", "w_route"}),
+])
+def test_the_task_reward_zeroes_the_training_only_weights(trained, zeroed):
+    from gitsr.envs.config import task_reward
+
+    got = task_reward(trained)
+    assert set(got) == zeroed and all(v == 0.0 for v in got.values())
+    # the task's own reward: the zeroed configuration's weights are the task's defaults
+    cfg = OffRampConfig(**{**(trained or {}), **task_reward(None)})
+    assert all(getattr(cfg, k) == 0.0 for k in ("w_success", "w_route", "w_progress"))

@@ -1,5 +1,7 @@
 """scripts/failure_trace.py's table on hand-made records with known answers (no SUMO)."""
 
+import pytest
+
 from . import load_script
 
 
@@ -33,3 +35,13 @@ def test_the_trace_asks_the_shield_without_rule_2c_on_a_real_checkpoint(tmp_path
     out = load_script("failure_trace").trace(str(tmp_path / "ck" / "last.ckpt"), 5000, 2, 100.0, 40.0, {})
     rows = out["succeeded"] + out["failed"]
     assert rows and all(0.0 <= r["refused_2c"] <= r["refused"] <= r["chose"] for r in rows)
+
+
+def test_a_speed_margin_reaches_the_policy_and_a_bad_one_is_refused_before_the_checkpoint_is_read(tmp_path):
+    # the margin goes to gitsr.evaluation.resolve_policy, which checks it first: no file, no SUMO needed
+    trace = load_script("failure_trace").trace
+    for bad in (1.5, float("nan"), -0.1):
+        with pytest.raises(ValueError, match=r"speed_margin must be a number in \[0, 1\)"):
+            trace(str(tmp_path / "absent.ckpt"), 5000, 1, 100.0, 40.0, {}, speed_margin=bad)
+    with pytest.raises(FileNotFoundError):  # a good margin: on to the checkpoint
+        trace(str(tmp_path / "absent.ckpt"), 5000, 1, 100.0, 40.0, {}, speed_margin=0.02)
