@@ -291,6 +291,7 @@ def summarise(jobs: list[dict]) -> str:
                             counts[(goal, "CAVs")] = counts.get((goal, "CAVs"), 0) + 1
                             if status in STATUS:
                                 counts[(goal, STATUS[status])] = counts.get((goal, STATUS[status]), 0) + 1
+    lines += against_sumo(rows)
     lines += ["", "Lane changes of the learned policies' CAVs per CAV, by how the CAV ended: chosen by the policy, of "
               "those not allowed by the action mask, and replaced by the shield with keeping the lane; and the lane "
               "row (0 = rightmost, the off-ramp task's exit lane) where a CAV that missed its goal was last seen:", "",
@@ -311,6 +312,43 @@ def summarise(jobs: list[dict]) -> str:
             lines.append(f"| {setting} | {goal} | {counts[(goal, 'CAVs')]} | " +
                          " | ".join(str(counts.get((goal, s), 0)) for s in STATUS.values()) + " |")
     return "\n".join(lines) + "\n"
+
+
+def against_sumo(rows: dict[str, dict[str, list[dict]]]) -> list[str]:
+    """Each learned policy against SUMO's driver on the same episodes, in every setting SUMO's driver ran: per run
+    and episode, the learned run's success and speed less SUMO's on that episode; their mean over runs and episodes
+    with the 95% bootstrap CI over seeds x episodes (:func:`gitsr.experiments.stats.stratified_bootstrap_ci`: the
+    spread between training seeds and between scenarios), and on how many episodes the runs' mean speed is above
+    SUMO's. A run whose episodes are not SUMO's (other seeds, another count) is named, not paired."""
+    from gitsr.experiments.stats import stratified_bootstrap_ci
+
+    out: list[str] = []
+    for setting, kinds in rows.items():
+        if "sumo" not in kinds:
+            continue
+        ref = kinds["sumo"][0]["per_episode"]
+        seeds = [e.get("seed") for e in ref]
+        for kind in sorted(k for k in kinds if k not in REFERENCES):
+            results = kinds[kind]
+            if any([e.get("seed") for e in r["per_episode"]] != seeds for r in results):
+                out.append(f"| {setting} | {kind} | not paired: its episodes are not SUMO's driver's | - | - | - |")
+                continue
+            cells = []
+            for metric, digits in (("success_rate", 3), ("mean_speed", 2)):
+                diff = (np.asarray([[e[metric] for e in r["per_episode"]] for r in results], float)
+                        - np.asarray([e[metric] for e in ref], float))
+                lo, hi = stratified_bootstrap_ci(diff)
+                cells.append(f"{diff.mean():+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
+            speed = np.asarray([[e["mean_speed"] for e in r["per_episode"]] for r in results], float).mean(0)
+            faster = int((speed > np.asarray([e["mean_speed"] for e in ref], float)).sum())
+            out.append(f"| {setting} | {kind} | {len(results)} x {len(ref)} | {cells[0]} | {cells[1]} | "
+                       f"{faster} of {len(ref)} |")
+    if not out:
+        return []
+    return ["", "Against SUMO's driver on the same episodes: each learned run's episode less SUMO's on it, the mean "
+            "over runs and episodes [95% bootstrap CI over seeds x episodes]:", "",
+            "| setting | policy | runs x episodes | success - SUMO's | speed - SUMO's (m/s) | episodes faster "
+            "(the runs' mean) |", "|---|---|---|---|---|---|", *out]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,13 +26,15 @@
 # base of the experiments that ran it); v5 its fixed-width form; v6 v5 with follower_gap: idm (§7.11); v7
 # v6 with the feature list's lanes relative to each vehicle (lanes: relative), chosen on the validation range
 # (§7.12; recipes/driver_v7.yaml, the base of the experiments that ran it); v9 (this) v7 trained for 2000 episodes,
-# exploring for longer (§7.14; v8, §7.13, was not chosen).
+# exploring for longer (§7.14; v8, §7.13, was not chosen); v13 (§7.19) is v9 acting with the speed margin below.
 #   gitsr fit --config driver                                        # the off-ramp task
 #   gitsr fit --config driver --data.env_id gitsr/HighwayMerge-v0    # the merge task
-# Score it under a task's own reward, as chosen on validation (§7.9: with route_commit 80 m, a policy-only layer it
-# trains without), and without the shield:
-#   gitsr evaluate --checkpoint ... --env-kwargs '{"w_success": 0, "w_route": 0, "route_commit": 80}'
-#   gitsr evaluate --checkpoint ... --env-kwargs '{"w_success": 0, "w_route": 0, "route_commit": 80, "cav_safety": "off"}'
+# Score it under a task's own reward as the reported system acts (v13, §7.19): with route_commit 80 m (§7.9) and
+# the speed margin 0.025 (§7.17-7.19: among its allowed actions within 2.5% of its best Q, the fastest), two
+# policy-only layers it trains without, chosen on validation; and without the shield:
+#   gitsr evaluate --checkpoint ... --speed-margin 0.025 --env-kwargs '{"w_success": 0, "w_route": 0, "route_commit": 80}'
+#   gitsr evaluate --checkpoint ... --speed-margin 0.025 \
+#       --env-kwargs '{"w_success": 0, "w_route": 0, "route_commit": 80, "cav_safety": "off"}'
 trainer:
   max_epochs: 2000
   logger:

@@ -271,3 +271,38 @@ def test_a_speed_margin_goes_to_the_learned_jobs_and_their_identity_only(script,
     assert script.reusable(old_job)
     with pytest.raises(SystemExit, match="holds another evaluation"):
         script.reusable(learned)
+
+
+def test_against_sumo_pairs_each_run_with_sumos_episode_and_names_a_run_it_cannot_pair(script, tmp_path):
+    goals = ["exit 1"]
+
+    def eps(values, seeds=(7000, 7001)):
+        return [dict(episode(s, 0, v, [2], goals), seed=seed) for (s, v), seed in zip(values, seeds)]
+
+    jobs = [  # speeds less SUMO's: run 0 +1 and +3, run 1 +1 and -1 -> mean +1; success: 0, -0.5, 0, 0 -> -0.125
+        {"checkpoint": "a", "trial": "driver-seed0", "setting": "default",
+         "output": write(tmp_path / "a.json", eps([(1.0, 18.0), (0.5, 19.0)]))},
+        {"checkpoint": "b", "trial": "driver-seed1", "setting": "default",
+         "output": write(tmp_path / "b.json", eps([(1.0, 18.0), (1.0, 15.0)]))},
+        {"checkpoint": "c", "trial": "other-seed0", "setting": "default",  # other episodes: not SUMO's
+         "output": write(tmp_path / "c.json", eps([(1.0, 18.0), (1.0, 15.0)], seeds=(8000, 8001)))},
+        {"policy": "sumo", "trial": "sumo", "setting": "default",
+         "output": write(tmp_path / "s.json", eps([(1.0, 17.0), (1.0, 16.0)]))},
+        {"checkpoint": "d", "trial": "driver-seed0", "setting": "no sumo here",
+         "output": write(tmp_path / "d.json", eps([(1.0, 18.0), (1.0, 15.0)]))},
+    ]
+    lines = script.summarise(jobs).splitlines()
+    (row,) = [line for line in lines if line.startswith("| default | driver | 2 x 2 |")]
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[3].startswith("-0.125 [") and cells[4].startswith("+1.00 [")
+    lo, hi = (float(v) for v in cells[4][len("+1.00 ["):-1].split(", "))
+    assert -1.0 <= lo < 1.0 < hi <= 3.0  # inside the range of the differences, around their mean
+    assert cells[5] == "2 of 2"  # the runs' mean speed: 18 > 17 and 17 > 16
+    assert "| default | other | not paired: its episodes are not SUMO's driver's | - | - | - |" in lines
+    start = next(i for i, line in enumerate(lines) if line.startswith("Against SUMO's driver"))
+    section = lines[start + 2:lines.index("", start + 2)]
+    assert len(section) == 4 and not any(line.startswith("| no sumo here |") for line in section)  # no SUMO run there
+    # every difference the same: the interval is that one value
+    same = [dict(jobs[0], output=write(tmp_path / "e.json", eps([(1.0, 18.0), (1.0, 17.0)]))), jobs[3]]
+    (row,) = [line for line in script.summarise(same).splitlines() if line.startswith("| default | driver | 1 x 2 |")]
+    assert "+0.000 [+0.000, +0.000]" in row and "+1.00 [+1.00, +1.00]" in row
