@@ -307,7 +307,8 @@ def _render(args: argparse.Namespace) -> None:
     if args.wandb:
         from gitsr.evaluation import log_video_to_wandb
 
-        caption = f"{result['policy']} seed {args.seed}"
+        margin = f", speed margin {args.speed_margin:g}" if args.speed_margin else ""
+        caption = f"{result['policy']} seed {args.seed}{margin}"
         result["wandb_run"] = log_video_to_wandb(args.output, args.checkpoint, caption=caption)
     print(json.dumps(result, indent=2))
 

@@ -16,8 +16,9 @@ Each evaluation is one JSON in ``--output`` (kept: a rerun skips what exists; it
 checkpoint, so another ``--checkpoint`` into the same folder is refused, not mixed in), run in its own process (libsumo:
 one simulation per process), ``--jobs`` at a time. ``summary.md`` there holds the tables: per setting, the
 mean over trials of each trial's mean over episodes, the spread over trials, and the references on the same
-episodes; and what failed, per CAV, by the CAV's goal (off-ramp: its exit; merge: ramp or main road) and how
-(collided, missed its goal, still driving at the truncation).
+episodes; each learned policy against SUMO's driver episode by episode (the paired differences of success and
+speed, with bootstrap CIs over seeds x episodes); and what failed, per CAV, by the CAV's goal (off-ramp: its exit;
+merge: ramp or main road) and how (collided, missed its goal, still driving at the truncation).
 """
 
 from __future__ import annotations
@@ -228,14 +229,17 @@ def jobs_for(experiments: Path | list[Path], seed: int, episodes: int, output: P
     base_row = next((s for s, kw in settings.items() if not kw), None)
     for setting, kwargs in settings.items():
         env_kwargs = {**task_reward(trained.env_kwargs), **kwargs}
+        own = bool(kwargs) and set(kwargs) <= set(NOT_FOR_REFERENCES)  # changes the learned system only
+        if own and base_row is None:
+            base_row = setting
+        # where the references ran on this setting's traffic (summarise pairs the learned runs with it)
+        reference_setting = base_row if own else setting
         for t in trials:
             jobs.append({"checkpoint": str(t / "checkpoints" / name), "env_kwargs": env_kwargs, **margin, "seed": seed,
-                         "episodes": episodes, "setting": setting, "trial": t.name,
-                         "output": str(output / f"{slug(setting)}--{t.name}.json")})
-        if kwargs and set(kwargs) <= set(NOT_FOR_REFERENCES):
-            if base_row is not None:
-                continue  # the learned system's own (its shield, what it observes): the references' base row stands
-            base_row = setting
+                         "episodes": episodes, "setting": setting, "reference_setting": reference_setting,
+                         "trial": t.name, "output": str(output / f"{slug(setting)}--{t.name}.json")})
+        if own and base_row != setting:
+            continue  # the learned system's own (its shield, what it observes): the references' base row stands
         # a setting that changes the traffic and the learned system at once: the references take the traffic only
         ref_kwargs = reference_kwargs(trained.env_kwargs, env_kwargs)
         for ref in references:
@@ -291,7 +295,8 @@ def summarise(jobs: list[dict]) -> str:
                             counts[(goal, "CAVs")] = counts.get((goal, "CAVs"), 0) + 1
                             if status in STATUS:
                                 counts[(goal, STATUS[status])] = counts.get((goal, STATUS[status]), 0) + 1
-    lines += against_sumo(rows)
+    lines += against_sumo(rows, {j["setting"]: j.get("reference_setting", j["setting"]) for j in jobs
+                                 if "checkpoint" in j})
     lines += ["", "Lane changes of the learned policies' CAVs per CAV, by how the CAV ended: chosen by the policy, of "
               "those not allowed by the action mask, and replaced by the shield with keeping the lane; and the lane "
               "row (0 = rightmost, the off-ramp task's exit lane) where a CAV that missed its goal was last seen:", "",
@@ -314,24 +319,35 @@ def summarise(jobs: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def against_sumo(rows: dict[str, dict[str, list[dict]]]) -> list[str]:
-    """Each learned policy against SUMO's driver on the same episodes, in every setting SUMO's driver ran: per run
-    and episode, the learned run's success and speed less SUMO's on that episode; their mean over runs and episodes
-    with the 95% bootstrap CI over seeds x episodes (:func:`gitsr.experiments.stats.stratified_bootstrap_ci`: the
-    spread between training seeds and between scenarios), and on how many episodes the runs' mean speed is above
-    SUMO's. A run whose episodes are not SUMO's (other seeds, another count) is named, not paired."""
+def against_sumo(rows: dict[str, dict[str, list[dict]]], reference_setting: dict[str, str]) -> list[str]:
+    """Each learned policy against SUMO's driver on the same episodes: per run and episode, the learned run's success
+    and speed less SUMO's on that episode; their mean over runs and episodes with the 95% bootstrap CI over seeds x
+    episodes (:func:`gitsr.experiments.stats.stratified_bootstrap_ci`: the spread between training seeds and between
+    scenarios), and on how many episodes the runs' mean speed is above SUMO's (a tie is not).
+
+    ``reference_setting``: setting -> the setting whose SUMO run has its traffic (a setting that changes only the
+    learned system, e.g. no shield, has the base row's; :func:`jobs_for`). A policy any of whose runs are not on
+    SUMO's episodes (other seeds, another count), or a setting without a SUMO run, is named, not paired. Empty where
+    SUMO's driver ran nowhere."""
     from gitsr.experiments.stats import stratified_bootstrap_ci
 
+    if not any("sumo" in kinds for kinds in rows.values()):
+        return []
     out: list[str] = []
     for setting, kinds in rows.items():
-        if "sumo" not in kinds:
+        learned = sorted(k for k in kinds if k not in REFERENCES)
+        ref_setting = reference_setting.get(setting, setting)
+        if "sumo" not in rows.get(ref_setting, {}):
+            out += [f"| {setting} | {kind} | not paired: no SUMO run on this setting's traffic | - | - | - |"
+                    for kind in learned]
             continue
-        ref = kinds["sumo"][0]["per_episode"]
+        ref = rows[ref_setting]["sumo"][0]["per_episode"]
         seeds = [e.get("seed") for e in ref]
-        for kind in sorted(k for k in kinds if k not in REFERENCES):
+        shown = setting if ref_setting == setting else f"{setting} (SUMO's run: {ref_setting})"
+        for kind in learned:
             results = kinds[kind]
             if any([e.get("seed") for e in r["per_episode"]] != seeds for r in results):
-                out.append(f"| {setting} | {kind} | not paired: its episodes are not SUMO's driver's | - | - | - |")
+                out.append(f"| {shown} | {kind} | not paired: its episodes are not SUMO's driver's | - | - | - |")
                 continue
             cells = []
             for metric, digits in (("success_rate", 3), ("mean_speed", 2)):
@@ -341,12 +357,11 @@ def against_sumo(rows: dict[str, dict[str, list[dict]]]) -> list[str]:
                 cells.append(f"{diff.mean():+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
             speed = np.asarray([[e["mean_speed"] for e in r["per_episode"]] for r in results], float).mean(0)
             faster = int((speed > np.asarray([e["mean_speed"] for e in ref], float)).sum())
-            out.append(f"| {setting} | {kind} | {len(results)} x {len(ref)} | {cells[0]} | {cells[1]} | "
+            out.append(f"| {shown} | {kind} | {len(results)} x {len(ref)} | {cells[0]} | {cells[1]} | "
                        f"{faster} of {len(ref)} |")
-    if not out:
-        return []
     return ["", "Against SUMO's driver on the same episodes: each learned run's episode less SUMO's on it, the mean "
-            "over runs and episodes [95% bootstrap CI over seeds x episodes]:", "",
+            "over runs and episodes [95% bootstrap CI over seeds x episodes]; a setting that changes only the learned "
+            "system is paired with the SUMO run on its traffic (named):", "",
             "| setting | policy | runs x episodes | success - SUMO's | speed - SUMO's (m/s) | episodes faster "
             "(the runs' mean) |", "|---|---|---|---|---|---|", *out]
 

@@ -143,8 +143,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--beside", type=float, default=40.0, help="metres either side counted as beside")
     parser.add_argument("--env-kwargs", type=json.loads, default={})
     parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
-                        help="the greedy policy takes its fastest action within M * |Q*| of its best (default 0)")
+                        help="the greedy policy takes its fastest action within M * |Q*| of its best (a fraction in "
+                             "[0, 1); default 0: the argmax)")
     args = parser.parse_args(argv)
+    from gitsr.evaluation import check_speed_margin
+
+    try:
+        check_speed_margin(args.speed_margin)
+    except ValueError as e:
+        raise SystemExit(f"--speed-margin: {e}") from None
     results: dict[str, list[dict[str, float]]] = {"succeeded": [], "failed": []}
     for ckpt in args.checkpoint:
         for outcome, rows in trace(ckpt, args.seed, args.episodes, args.window, args.beside, args.env_kwargs,

@@ -70,8 +70,8 @@ def task_reward(trained_env_kwargs: Mapping[str, Any] | None = None) -> dict[str
     Args:
         trained_env_kwargs: the env arguments the policy trained with. Given, ``w_success`` and ``w_route`` are
             zeroed always and every other training-only weight only where the policy trained with it non-zero
-            (the same env, and the argument sets, and so the identities, of evaluations recorded before that
-            weight existed). ``None``: every training-only weight is zeroed.
+            (so that evaluations recorded before that weight existed keep their argument sets and identities; a
+            weight left out is 0 already). ``None``: every training-only weight is zeroed.
     """
     if trained_env_kwargs is None:
         return {k: 0.0 for k in TRAINING_ONLY}

@@ -110,7 +110,8 @@ def test_the_training_only_weights_are_every_shared_reward_weight_off_by_default
     # a new success bonus or shaping term must be zeroed wherever a policy is scored under its task's own reward
     from gitsr.envs.config import TRAINING_ONLY
 
-    off = {f.name for f in dataclasses.fields(TaskConfig) if f.name.startswith("w_") and f.default == 0.0}
+    off = {f.name for cls in (TaskConfig, OffRampConfig, MergeConfig) for f in dataclasses.fields(cls)
+           if f.name.startswith("w_") and f.default == 0.0}
     assert set(TRAINING_ONLY) == off
     weighted = {f.name for cls in (OffRampConfig, MergeConfig) for f in dataclasses.fields(cls)
                 if f.name.startswith("w_") and f.default != 0.0}
@@ -125,10 +126,11 @@ def test_the_training_only_weights_are_every_shared_reward_weight_off_by_default
     ({"w_progress": 0.0, "n_hdvs": 6}, {"w_success", "w_route"}),
 ])
 def test_the_task_reward_zeroes_the_training_only_weights(trained, zeroed):
-    from gitsr.envs.config import task_reward
+    from gitsr.envs.config import TRAINING_ONLY, task_reward
 
     got = task_reward(trained)
     assert set(got) == zeroed and all(v == 0.0 for v in got.values())
-    # the task's own reward: the zeroed configuration's weights are the task's defaults
-    cfg = OffRampConfig(**{**(trained or {}), **task_reward(None)})
-    assert all(getattr(cfg, k) == 0.0 for k in ("w_success", "w_route", "w_progress"))
+    # the task's own reward: what the checkpoint trained with, under task_reward(it), has every training-only weight
+    # 0, those it names and those it leaves alone (they were 0 already)
+    cfg = OffRampConfig(**{**(trained or {}), **task_reward(trained)})
+    assert all(getattr(cfg, k) == 0.0 for k in TRAINING_ONLY)

@@ -299,10 +299,49 @@ def test_against_sumo_pairs_each_run_with_sumos_episode_and_names_a_run_it_canno
     assert -1.0 <= lo < 1.0 < hi <= 3.0  # inside the range of the differences, around their mean
     assert cells[5] == "2 of 2"  # the runs' mean speed: 18 > 17 and 17 > 16
     assert "| default | other | not paired: its episodes are not SUMO's driver's | - | - | - |" in lines
-    start = next(i for i, line in enumerate(lines) if line.startswith("Against SUMO's driver"))
-    section = lines[start + 2:lines.index("", start + 2)]
-    assert len(section) == 4 and not any(line.startswith("| no sumo here |") for line in section)  # no SUMO run there
+    # no SUMO run on that setting's traffic (jobs_for never makes one; a hand-made table can): named, not paired
+    assert "| no sumo here | driver | not paired: no SUMO run on this setting's traffic | - | - | - |" in lines
     # every difference the same: the interval is that one value
     same = [dict(jobs[0], output=write(tmp_path / "e.json", eps([(1.0, 18.0), (1.0, 17.0)]))), jobs[3]]
     (row,) = [line for line in script.summarise(same).splitlines() if line.startswith("| default | driver | 1 x 2 |")]
     assert "+0.000 [+0.000, +0.000]" in row and "+1.00 [+1.00, +1.00]" in row
+
+
+def test_a_setting_of_the_learned_system_only_is_paired_with_the_sumo_run_on_its_traffic(script, tmp_path, monkeypatch):
+    """jobs_for runs the references once for "default" and not for "no shield" (their traffic is the same): the
+    no-shield runs are paired with default's SUMO run, and say so."""
+    import gitsr.evaluation
+
+    for seed in (0, 1):
+        (tmp_path / "trials" / f"driver-seed{seed}" / "checkpoints").mkdir(parents=True)
+        (tmp_path / "trials" / f"driver-seed{seed}" / "checkpoints" / "last.ckpt").write_text("")
+    monkeypatch.setattr(gitsr.evaluation, "resolve_policy", lambda **kw: gitsr.evaluation.ResolvedPolicy(
+        "checkpoint", "gitsr/HighwayOffRamp-v0", {"n_hdvs": 10}, None))
+    settings = {"no shield": {"cav_safety": "off"}, "default": {}, "denser": {"n_hdvs": 14}}
+    jobs = script.jobs_for(tmp_path, 5000, 2, tmp_path / "out", settings, references=("sumo",))
+    assert sorted(j["setting"] for j in jobs if "policy" in j) == ["default", "denser"]
+    assert {j["setting"]: j["reference_setting"] for j in jobs if "checkpoint" in j} == {
+        "no shield": "default", "default": "default", "denser": "denser"}
+    (tmp_path / "out").mkdir()
+    speeds = {"sumo": (17.0, 16.0), "driver-seed0": (18.0, 17.0), "driver-seed1": (18.0, 16.0)}
+    for job in jobs:
+        v = speeds[job["trial"]]
+        write(Path(job["output"]), [dict(episode(1.0, 0, x, [2], ["exit 1"]), seed=5000 + i) for i, x in enumerate(v)])
+    lines = script.summarise(jobs).splitlines()
+    for shown in ("default", "no shield (SUMO's run: default)", "denser"):  # +1, +1, +1, 0: mean +0.75
+        (row,) = [line for line in lines if line.startswith(f"| {shown} | driver | 2 x 2 |")]
+        assert "+0.75 [" in row and row.endswith("| 2 of 2 |")
+
+
+def test_a_single_run_not_on_sumos_episodes_unpairs_its_policy(script, tmp_path):
+    goals = ["exit 1"]
+    on = [dict(episode(1.0, 0, 18.0, [2], goals), seed=s) for s in (7000, 7001)]
+    jobs = [{"checkpoint": "a", "trial": "driver-seed0", "setting": "default", "output": write(tmp_path / "a.json", on)},
+            {"checkpoint": "b", "trial": "driver-seed1", "setting": "default",
+             "output": write(tmp_path / "b.json", on[:1])},  # one episode short
+            {"policy": "sumo", "trial": "sumo", "setting": "default", "output": write(tmp_path / "s.json", on)}]
+    lines = script.summarise(jobs).splitlines()
+    assert "| default | driver | not paired: its episodes are not SUMO's driver's | - | - | - |" in lines
+    assert not any("| default | driver | 2 x 2 |" in line for line in lines)
+    no_sumo = [j for j in jobs if "policy" not in j]  # SUMO's driver ran nowhere: no such table at all
+    assert not any(line.startswith("Against SUMO's driver") for line in script.summarise(no_sumo).splitlines())

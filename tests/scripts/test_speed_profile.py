@@ -60,8 +60,9 @@ def test_a_speed_margin_is_a_learned_policys_and_reaches_resolve_policy():
     module = load_script("speed_profile")
     with pytest.raises(ValueError, match="speed_margin is a learned policy's"):
         module.profile("keep", None, "gitsr/HighwayOffRamp-v0", 3, 1, 100.0, {}, speed_margin=0.02)
-    with pytest.raises(ValueError, match=r"speed_margin must be a number in \[0, 1\)"):
-        module.main(["x.ckpt", "--seed", "0", "--speed-margin", "1.5"])
+    for bad in ("1.5", "nan", "-0.1"):
+        with pytest.raises(SystemExit, match=r"--speed-margin: speed_margin must be a number in \[0, 1\)"):
+            module.main(["x.ckpt", "--seed", "0", "--speed-margin", bad])
 
 def test_braking_in_lane_is_counted_at_speed(monkeypatch):
     """SUMO, 1 m/s and above: a policy that keeps its lane and brakes on every step (always allowed) is counted
