@@ -327,12 +327,13 @@ def against_sumo(rows: dict[str, dict[str, list[dict]]], reference_setting: dict
 
     ``reference_setting``: setting -> the setting whose SUMO run has its traffic (a setting that changes only the
     learned system, e.g. no shield, has the base row's; :func:`jobs_for`). A policy any of whose runs are not on
-    SUMO's episodes (other seeds, another count), or a setting without a SUMO run, is named, not paired. Empty where
-    SUMO's driver ran nowhere."""
+    SUMO's episodes (other seeds, another count), or a setting without a SUMO run, is named, not paired. Where SUMO's
+    driver ran nowhere (``--references`` without ``sumo``), one line says so."""
     from gitsr.experiments.stats import stratified_bootstrap_ci
 
     if not any("sumo" in kinds for kinds in rows.values()):
-        return []
+        return ["", "No learned policy is compared with SUMO's driver episode by episode: SUMO's driver was not run "
+                "here (--references without sumo)."]
     out: list[str] = []
     for setting, kinds in rows.items():
         learned = sorted(k for k in kinds if k not in REFERENCES)

@@ -343,5 +343,6 @@ def test_a_single_run_not_on_sumos_episodes_unpairs_its_policy(script, tmp_path)
     lines = script.summarise(jobs).splitlines()
     assert "| default | driver | not paired: its episodes are not SUMO's driver's | - | - | - |" in lines
     assert not any("| default | driver | 2 x 2 |" in line for line in lines)
-    no_sumo = [j for j in jobs if "policy" not in j]  # SUMO's driver ran nowhere: no such table at all
-    assert not any(line.startswith("Against SUMO's driver") for line in script.summarise(no_sumo).splitlines())
+    no_sumo = script.summarise([j for j in jobs if "policy" not in j]).splitlines()  # SUMO's driver ran nowhere
+    assert not any(line.startswith("Against SUMO's driver") for line in no_sumo)
+    assert "SUMO's driver was not run here (--references without sumo)." in no_sumo[no_sumo.index("") + 1]
