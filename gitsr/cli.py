@@ -396,12 +396,6 @@ def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
                         help="torch threads for the policy's forward passes (default 1; 0: torch's own choice)")
 
 
-def _add_speed_margin(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
-                        help="a checkpoint's greedy policy takes the fastest of its actions within M * |Q*| of its "
-                             "best (a fraction in [0, 1); default 0: the argmax)")
-
-
 def resolve_recipe_args(args: list[str]) -> list[str]:
     """The shipped ``defaults.yaml`` first (what every recipe shares), then ``args`` with each
     ``--config NAME`` (or ``-c NAME``, ``--config=NAME``) of a shipped recipe made its path."""
@@ -443,6 +437,8 @@ def main(argv: list[str] | None = None) -> None:
     if argv and argv[0] == "fit":
         _fit(None if from_command_line else argv)
         return
+    from gitsr.evaluation import add_speed_margin_argument
+
     parser = argparse.ArgumentParser(
         prog="gitsr", description=f"{__doc__} Run 'gitsr fit --help' for training.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -454,14 +450,14 @@ def main(argv: list[str] | None = None) -> None:
     ev.add_argument("--seed", type=int, default=0, help="episode k runs on seed + k")
     ev.add_argument("--per-episode", action="store_true", help="also list every episode's metrics")
     ev.add_argument("--output", help="also write the JSON to this file")
-    _add_speed_margin(ev)
+    add_speed_margin_argument(ev)
     ev.set_defaults(func=_evaluate)
     rd = commands.add_parser("render", help="write a top-down video (GIF or MP4) of one episode; prints its metrics")
     _add_policy_arguments(rd)
     rd.add_argument("--seed", type=int, default=0)
     rd.add_argument("--output", default="runs/episode.gif",
                     help="the .gif or .mp4 to write (default runs/episode.gif)")
-    _add_speed_margin(rd)
+    add_speed_margin_argument(rd)
     rd.add_argument("--wandb", action="store_true",
                     help="also log the video to W&B (offline): into the checkpoint's own run when it has one")
     rd.set_defaults(func=_render)

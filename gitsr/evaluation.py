@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 from typing import Any, Callable, Iterable, NamedTuple, Protocol
 
@@ -9,7 +10,8 @@ import numpy as np
 
 from gitsr.envs.actions import KEEP, N_ACTIONS
 
-__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "ResolvedPolicy", "REFERENCE_POLICIES", "EpisodeHook",
+__all__ = ["RandomPolicy", "KeepPolicy", "GreedyPolicy", "ResolvedPolicy", "add_speed_margin_argument",
+           "speed_margin_from_flag", "check_speed_margin", "REFERENCE_POLICIES", "EpisodeHook",
            "run_episodes",
            "summarize", "resolve_policy", "evaluate",
            "render_episode", "write_video", "log_video_to_wandb", "check_output", "METRICS"]
@@ -70,6 +72,24 @@ def check_speed_margin(speed_margin: float) -> float:
     if isinstance(speed_margin, bool) or not isinstance(speed_margin, (int, float)) or not 0.0 <= speed_margin < 1.0:
         raise ValueError(f"speed_margin must be a number in [0, 1) (a fraction of |Q*|), got {speed_margin!r}")
     return float(speed_margin)
+
+
+def add_speed_margin_argument(parser: argparse.ArgumentParser, who: str = "a checkpoint's greedy policy") -> None:
+    """``--speed-margin M`` on ``parser``, as every command that acts a checkpoint's greedy policy takes it (a float,
+    default 0: the argmax). It is checked where it is used, by :func:`check_speed_margin` (a command line's
+    :func:`speed_margin_from_flag`), so a bad value is one line that names the flag."""
+    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
+                        help=f"{who} takes the fastest of its actions within M * |Q*| of its best (a fraction in "
+                             "[0, 1); default 0: the argmax)")
+
+
+def speed_margin_from_flag(speed_margin: float) -> float:
+    """The ``--speed-margin`` a script parsed, checked (:func:`check_speed_margin`) before any file is read; a bad
+    value exits with one line naming the flag."""
+    try:
+        return check_speed_margin(speed_margin)
+    except ValueError as e:
+        raise SystemExit(f"--speed-margin: {e}") from None
 
 
 def prefer_speed(q: np.ndarray, margin: float) -> np.ndarray:

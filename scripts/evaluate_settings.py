@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from gitsr.envs.config import POLICY_ONLY, TRAINING_ONLY, task_reward
+from gitsr.evaluation import add_speed_margin_argument, speed_margin_from_flag
 
 #: name -> env arguments over the checkpoint's own, under the task's own reward (no success bonus, no shaping)
 SETTINGS: dict[str, dict[str, Any]] = {
@@ -350,14 +351,14 @@ def against_sumo(rows: dict[str, dict[str, list[dict]]], reference_setting: dict
             if any([e.get("seed") for e in r["per_episode"]] != seeds for r in results):
                 out.append(f"| {shown} | {kind} | not paired: its episodes are not SUMO's driver's | - | - | - |")
                 continue
-            cells = []
+            cells, ours, theirs = [], {}, {}
             for metric, digits in (("success_rate", 3), ("mean_speed", 2)):
-                diff = (np.asarray([[e[metric] for e in r["per_episode"]] for r in results], float)
-                        - np.asarray([e[metric] for e in ref], float))
+                ours[metric] = np.asarray([[e[metric] for e in r["per_episode"]] for r in results], float)  # runs x eps
+                theirs[metric] = np.asarray([e[metric] for e in ref], float)
+                diff = ours[metric] - theirs[metric]
                 lo, hi = stratified_bootstrap_ci(diff)
                 cells.append(f"{diff.mean():+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
-            speed = np.asarray([[e["mean_speed"] for e in r["per_episode"]] for r in results], float).mean(0)
-            faster = int((speed > np.asarray([e["mean_speed"] for e in ref], float)).sum())
+            faster = int((ours["mean_speed"].mean(0) > theirs["mean_speed"]).sum())
             out.append(f"| {shown} | {kind} | {len(results)} x {len(ref)} | {cells[0]} | {cells[1]} | "
                        f"{faster} of {len(ref)} |")
     return ["", "Against SUMO's driver on the same episodes: each learned run's episode less SUMO's on it, the mean "
@@ -383,10 +384,9 @@ def main(argv: list[str] | None = None) -> int:
                              "kept it), selected (scripts/select_checkpoints.py chose it) or episode-<e>")
     parser.add_argument("--settings", type=json.loads, default=None,
                         help="a JSON object, name -> env arguments, instead of the built-in settings")
-    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
-                        help="each trial's greedy policy takes the fastest of its actions within M * |Q*| of its best "
-                             "(gitsr.evaluation.GreedyPolicy; default 0: the argmax)")
+    add_speed_margin_argument(parser, "each trial's greedy policy (gitsr.evaluation.GreedyPolicy)")
     args = parser.parse_args(argv)
+    speed_margin_from_flag(args.speed_margin)
     from gitsr.evaluation import check_seeds
 
     check_seeds(args.seed, args.episodes)

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from gitsr.evaluation import add_speed_margin_argument, speed_margin_from_flag
+
 
 def trace(checkpoint: str, seed: int, episodes: int, window: float, beside: float,
           env_kwargs: dict[str, Any], speed_margin: float = 0.0) -> dict[str, list[dict[str, float]]]:
@@ -142,16 +144,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window", type=float, default=100.0, help="metres before the point of no return")
     parser.add_argument("--beside", type=float, default=40.0, help="metres either side counted as beside")
     parser.add_argument("--env-kwargs", type=json.loads, default={})
-    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
-                        help="the greedy policy takes its fastest action within M * |Q*| of its best (a fraction in "
-                             "[0, 1); default 0: the argmax)")
+    add_speed_margin_argument(parser, "the greedy policy")
     args = parser.parse_args(argv)
-    from gitsr.evaluation import check_speed_margin
-
-    try:
-        check_speed_margin(args.speed_margin)
-    except ValueError as e:
-        raise SystemExit(f"--speed-margin: {e}") from None
+    speed_margin_from_flag(args.speed_margin)
     results: dict[str, list[dict[str, float]]] = {"succeeded": [], "failed": []}
     for ckpt in args.checkpoint:
         for outcome, rows in trace(ckpt, args.seed, args.episodes, args.window, args.beside, args.env_kwargs,

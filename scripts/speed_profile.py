@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from gitsr.evaluation import add_speed_margin_argument, speed_margin_from_flag
+
 Cell = tuple[int, int, int]  # (CAV type, stretch index, lane row)
 
 
@@ -141,16 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env-kwargs", type=json.loads, default={}, help="a JSON object updating the env")
     parser.add_argument("--slow", type=float, default=0.0,
                         help="m/s: also count the learned CAVs' steps under it short of their goal lane (see above)")
-    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",
-                        help="the greedy policy takes its fastest action within M * |Q*| of its best (a fraction in "
-                             "[0, 1); default 0: the argmax)")
+    add_speed_margin_argument(parser, "the greedy policy")
     args = parser.parse_args(argv)
-    from gitsr.evaluation import check_speed_margin
-
-    try:
-        check_speed_margin(args.speed_margin)
-    except ValueError as e:
-        raise SystemExit(f"--speed-margin: {e}") from None
+    speed_margin_from_flag(args.speed_margin)
     if args.episodes < 1 or not np.isfinite(args.bin) or args.bin <= 0:
         raise SystemExit("--episodes must be at least 1 and --bin a positive number of metres")
     if not np.isfinite(args.slow) or args.slow < 0:

@@ -86,15 +86,6 @@ def test_the_progress_reward_is_the_potential_difference_from_where_each_cav_ent
         bare.close()
 
 
-def test_without_a_weight_the_progress_term_is_reported_and_not_summed(make_env):
-    env = make_env()
-    env.reset(seed=0)
-    _, reward, *_, info = env.step(np.full(env.n_cavs, 4))
-    assert "reward_progress" in info and "progress" not in env.reward.weights
-    assert info["reward_progress"] != 0.0  # the CAVs drove on: the term was computed
-    assert reward == pytest.approx(sum(w * info[f"reward_{t}"] for t, w in env.reward.weights.items()))
-
-
 def test_progress_shaping_needs_the_learners_discount(tmp_path):
     from gitsr.rl import MADQN
 

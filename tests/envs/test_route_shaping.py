@@ -65,12 +65,19 @@ def test_the_shaped_reward_of_an_episode_is_the_potential_difference(env_id, tmp
         env.close()
 
 
-def test_without_a_weight_the_term_is_reported_and_not_summed(make_env):
+@pytest.mark.parametrize("term", ["route", "progress"])
+def test_without_a_weight_a_shaping_term_is_reported_and_not_summed(make_env, term):
+    """w_route and w_progress default to 0: the term is in info on every step (computed: it is not 0 once the CAVs
+    drive on, within 20 steps) and the reward is the weighted sum of the other terms alone."""
     env = make_env()
     env.reset(seed=0)
-    _, reward, *_, info = env.step(np.full(env.n_cavs, 4))
-    assert "reward_route" in info and "route" not in env.reward.weights
-    assert reward == pytest.approx(sum(w * info[f"reward_{t}"] for t, w in env.reward.weights.items()))
+    assert term not in env.reward.weights
+    seen = []
+    for _ in range(20):
+        _, reward, *_, info = env.step(np.full(env.n_cavs, 4))
+        assert reward == pytest.approx(sum(w * info[f"reward_{t}"] for t, w in env.reward.weights.items()))
+        seen.append(info[f"reward_{term}"])
+    assert any(v != 0.0 for v in seen), seen
 
 
 def test_the_success_term_is_every_tasks(make_merge_env):

@@ -262,6 +262,10 @@ def test_a_speed_margin_goes_to_the_learned_jobs_and_their_identity_only(script,
     assert "speed_margin" not in ref  # SUMO's driver has no Q-values
     with pytest.raises(ValueError, match="speed_margin must be"):
         script.jobs_for(tmp_path, 5000, 10, tmp_path / "out", {"default": {}}, speed_margin=-1.0)
+    for bad in ("1", "nan", "-0.1"):  # the command line: one line naming the flag, before any folder is made
+        with pytest.raises(SystemExit, match=r"^--speed-margin: speed_margin must be a number in \[0, 1\)"):
+            script.main([str(tmp_path), "--seed", "0", "--output", str(tmp_path / "new"), "--speed-margin", bad])
+    assert not (tmp_path / "new").exists()
     # a result written before the margin existed is reused without one, and refused with one
     (tmp_path / "out").mkdir()
     (old_job,) = [j for j in plain if "checkpoint" in j]
