@@ -75,7 +75,7 @@ def check_speed_margin(speed_margin: float) -> float:
 
 
 def add_speed_margin_argument(parser: argparse.ArgumentParser, who: str = "a checkpoint's greedy policy") -> None:
-    """``--speed-margin M`` on ``parser``, as every command that acts a checkpoint's greedy policy takes it (a float,
+    """``--speed-margin M`` on ``parser``, as every command that runs a checkpoint's greedy policy takes it (a float,
     default 0: the argmax). It is checked where it is used, by :func:`check_speed_margin` (a command line's
     :func:`speed_margin_from_flag`), so a bad value is one line that names the flag."""
     parser.add_argument("--speed-margin", type=float, default=0.0, metavar="M",

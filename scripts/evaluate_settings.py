@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from gitsr.envs.config import POLICY_ONLY, TRAINING_ONLY, task_reward
-from gitsr.evaluation import add_speed_margin_argument, speed_margin_from_flag
+from gitsr.evaluation import add_speed_margin_argument, check_seeds, speed_margin_from_flag
 
 #: name -> env arguments over the checkpoint's own, under the task's own reward (no success bonus, no shaping)
 SETTINGS: dict[str, dict[str, Any]] = {
@@ -387,9 +387,10 @@ def main(argv: list[str] | None = None) -> int:
     add_speed_margin_argument(parser, "each trial's greedy policy (gitsr.evaluation.GreedyPolicy)")
     args = parser.parse_args(argv)
     speed_margin_from_flag(args.speed_margin)
-    from gitsr.evaluation import check_seeds
-
-    check_seeds(args.seed, args.episodes)
+    try:
+        check_seeds(args.seed, args.episodes)
+    except ValueError as e:
+        raise SystemExit(f"--seed/--episodes: {e}") from None
     args.output.mkdir(parents=True, exist_ok=True)
     jobs = jobs_for(args.experiment, args.seed, args.episodes, args.output, args.settings or SETTINGS, args.checkpoint,
                     tuple(args.references), args.speed_margin)

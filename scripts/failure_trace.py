@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -147,6 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     add_speed_margin_argument(parser, "the greedy policy")
     args = parser.parse_args(argv)
     speed_margin_from_flag(args.speed_margin)
+    missing = [c for c in args.checkpoint if not Path(c).is_file()]
+    if missing:  # before any SUMO run: one line, not resolve_policy's traceback
+        raise SystemExit(f"no such checkpoint: {', '.join(missing)}")
     results: dict[str, list[dict[str, float]]] = {"succeeded": [], "failed": []}
     for ckpt in args.checkpoint:
         for outcome, rows in trace(ckpt, args.seed, args.episodes, args.window, args.beside, args.env_kwargs,

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -150,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--episodes must be at least 1 and --bin a positive number of metres")
     if not np.isfinite(args.slow) or args.slow < 0:
         raise SystemExit(f"--slow must be a speed of at least 0 m/s, got {args.slow}")
+    if not Path(args.checkpoint).is_file():  # before any SUMO run: one line, not resolve_policy's traceback
+        raise SystemExit(f"no such checkpoint: {args.checkpoint}")
     from gitsr.envs.config import reference_env_kwargs, task_reward
 
     kwargs = {**task_reward(), **args.env_kwargs}

@@ -1,5 +1,6 @@
 """Potential-based route shaping (TaskConfig.w_route): the potential on hand-built scenes of both tasks, and in a
-real episode the shaped reward is route_gamma * Phi(s') - Phi(s) per CAV, summing to the potentials' ends."""
+real episode the shaped reward is route_gamma * Phi(s') - Phi(s) per CAV, summing to the potentials' ends. Without
+their weights, both shaping terms (route and progress) are reported and not summed."""
 
 import numpy as np
 import pytest
@@ -68,8 +69,9 @@ def test_the_shaped_reward_of_an_episode_is_the_potential_difference(env_id, tmp
 @pytest.mark.parametrize("term", ["route", "progress"])
 def test_without_a_weight_a_shaping_term_is_reported_and_not_summed(make_env, term):
     """w_route and w_progress default to 0: the term is in info on every step (computed: it is not 0 once the CAVs
-    drive on, within 20 steps) and the reward is the weighted sum of the other terms alone."""
-    env = make_env()
+    drive on, within 20 steps) and the reward is the weighted sum of the other terms alone. The route horizon spans
+    the road, so a CAV outside lane 0 has a route potential from its first step on it."""
+    env = make_env(route_horizon=1000.0)
     env.reset(seed=0)
     assert term not in env.reward.weights
     seen = []

@@ -265,6 +265,8 @@ def test_a_speed_margin_goes_to_the_learned_jobs_and_their_identity_only(script,
     for bad in ("1", "nan", "-0.1"):  # the command line: one line naming the flag, before any folder is made
         with pytest.raises(SystemExit, match=r"^--speed-margin: speed_margin must be a number in \[0, 1\)"):
             script.main([str(tmp_path), "--seed", "0", "--output", str(tmp_path / "new"), "--speed-margin", bad])
+    with pytest.raises(SystemExit, match=r"^--seed/--episodes: episodes must be at least 1"):
+        script.main([str(tmp_path), "--seed", "0", "--output", str(tmp_path / "new"), "--episodes", "0"])
     assert not (tmp_path / "new").exists()
     # a result written before the margin existed is reused without one, and refused with one
     (tmp_path / "out").mkdir()
@@ -309,6 +311,11 @@ def test_against_sumo_pairs_each_run_with_sumos_episode_and_names_a_run_it_canno
     same = [dict(jobs[0], output=write(tmp_path / "e.json", eps([(1.0, 18.0), (1.0, 17.0)]))), jobs[3]]
     (row,) = [line for line in script.summarise(same).splitlines() if line.startswith("| default | driver | 1 x 2 |")]
     assert "+0.000 [+0.000, +0.000]" in row and "+1.00 [+1.00, +1.00]" in row
+    # a tie is not faster: the runs' mean equals SUMO's on episode 0 (17.5 and 16.5 against 17) and is above on 1
+    tie = [dict(jobs[0], output=write(tmp_path / "t0.json", eps([(1.0, 17.5), (1.0, 17.0)]))),
+           dict(jobs[1], output=write(tmp_path / "t1.json", eps([(1.0, 16.5), (1.0, 17.0)]))), jobs[3]]
+    (row,) = [line for line in script.summarise(tie).splitlines() if line.startswith("| default | driver | 2 x 2 |")]
+    assert row.endswith("| 1 of 2 |"), row
 
 
 def test_a_setting_of_the_learned_system_only_is_paired_with_the_sumo_run_on_its_traffic(script, tmp_path, monkeypatch):

@@ -47,3 +47,5 @@ def test_a_speed_margin_reaches_the_policy_and_a_bad_one_is_refused_before_the_c
         trace(str(tmp_path / "absent.ckpt"), 5000, 1, 100.0, 40.0, {}, speed_margin=0.02)
     with pytest.raises(SystemExit, match=r"--speed-margin: speed_margin must be a number in \[0, 1\)"):
         load_script("failure_trace").main([str(tmp_path / "absent.ckpt"), "--seed", "0", "--speed-margin", "1"])
+    with pytest.raises(SystemExit, match=r"^no such checkpoint: .*absent\.ckpt$"):  # one line, before any SUMO run
+        load_script("failure_trace").main([str(tmp_path / "absent.ckpt"), "--seed", "0"])

@@ -63,6 +63,8 @@ def test_a_speed_margin_is_a_learned_policys_and_reaches_resolve_policy():
     for bad in ("1.5", "nan", "-0.1"):
         with pytest.raises(SystemExit, match=r"--speed-margin: speed_margin must be a number in \[0, 1\)"):
             module.main(["x.ckpt", "--seed", "0", "--speed-margin", bad])
+    with pytest.raises(SystemExit, match=r"^no such checkpoint: x\.ckpt$"):  # a good margin: one line, before SUMO
+        module.main(["x.ckpt", "--seed", "0", "--speed-margin", "0.02"])
 
 def test_braking_in_lane_is_counted_at_speed(monkeypatch):
     """SUMO, 1 m/s and above: a policy that keeps its lane and brakes on every step (always allowed) is counted
